@@ -1,0 +1,44 @@
+"""Exceptions and warnings raised by cpfw.
+
+Every error about user input names the offending parameter, so a message can be acted on without
+reading the source.
+"""
+
+from __future__ import annotations
+
+
+class CpfwError(Exception):
+    """Base class of every cpfw exception."""
+
+
+class ParameterError(CpfwError, ValueError):
+    """A parameter has a value outside the accepted ones.
+
+    Attributes
+    ----------
+    parameter : str
+        The name of the parameter, as the user spelled it.
+    """
+
+    def __init__(self, parameter: str, message: str):
+        self.parameter = parameter
+        super().__init__(f"{parameter}: {message}")
+
+
+class PluginError(CpfwError):
+    """Base class of registry errors."""
+
+
+class UnknownPluginError(PluginError, LookupError):
+    """No plugin of that kind is registered under that name."""
+
+    def __str__(self) -> str:  # LookupError would repr() the message
+        return str(self.args[0])
+
+
+class DuplicatePluginError(PluginError):
+    """Two providers register a plugin of the same kind under the same name."""
+
+
+class PluginLoadWarning(UserWarning):
+    """A plugin entry point could not be imported; the rest of the registry still works."""

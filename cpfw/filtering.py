@@ -1,0 +1,211 @@
+"""The filter base class: filterpy-style stepping and ``batch_filter`` (DESIGN.md sections 3-4).
+
+A filter starts at t_0 and steps through the model's observation times t_1..t_M. ``predict``
+moves to the next time, ``update`` assimilates the observation there. ``batch_filter`` runs every
+step and returns an ``xarray.Dataset`` with dims ``time``, ``state`` (and ``kept_time``,
+``particle`` when particles are kept).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from .errors import ParameterError
+from .kernels import resolve_kernel
+from .protocols import Kernel, Model
+from .results import cf_attrs
+from .rng import RngLike, as_generator
+
+__all__ = ["FilterBase", "observations_array"]
+
+
+def observations_array(model: Model, zs: Any) -> np.ndarray:
+    """The observations y_1..y_M as an (M, d_y) float array.
+
+    ``zs`` is the ``y`` DataArray of :func:`cpfw.simulate` (selected on the model's times t_1..t_M),
+    an (M, d_y) array, or an (M + 1, d_y) array whose first row (t_0) is all NaN.
+    """
+    M, d_y = model.times.size - 1, model.d_y
+    if isinstance(zs, xr.Dataset):
+        zs = zs["y"]
+    if isinstance(zs, xr.DataArray):
+        if "time" not in zs.dims:
+            raise ParameterError("zs", "a DataArray of observations needs a 'time' dimension")
+        try:
+            zs = zs.sel(time=model.times[1:], method="nearest", tolerance=1e-9)
+        except KeyError:
+            raise ParameterError(
+                "zs", "its time coordinate does not contain the model's observation times t_1..t_M"
+            ) from None
+        zs = zs.transpose("time", ...).values
+    z = np.asarray(zs, dtype=float)
+    if z.ndim == 1 and d_y == 1:
+        z = z[:, None]
+    if z.ndim != 2 or z.shape[1] != d_y:
+        raise ParameterError("zs", f"expected shape ({M}, {d_y}), got {z.shape}")
+    if z.shape[0] == M + 1 and np.all(np.isnan(z[0])):
+        z = z[1:]
+    if z.shape[0] != M:
+        raise ParameterError("zs", f"expected {M} observations (t_1..t_M), got {z.shape[0]}")
+    return np.ascontiguousarray(z)
+
+
+class FilterBase:
+    """Shared stepping logic. Subclasses implement :meth:`predict`, :meth:`update` and :meth:`_record`.
+
+    Attributes
+    ----------
+    n : int
+        Index of the current time t_n (0 before the first predict).
+    x, P : ndarray (d_x,), (d_x, d_x)
+        Current estimate and its covariance.
+    log_likelihood : float
+        This step's increment of the log marginal likelihood estimate.
+    log_likelihood_total : float
+        The running sum of the increments.
+    """
+
+    name = "filter"
+
+    def __init__(self, model: Model, *, rng: RngLike, kernel: str | Kernel | None = None):
+        self.model = model
+        self.rng = as_generator(rng)
+        self.kernel = resolve_kernel(model, kernel)
+        self.n = 0
+        self.log_likelihood = 0.0
+        self.log_likelihood_total = 0.0
+        self._z_prev: np.ndarray | None = None
+
+    # -- helpers ---------------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """The current time t_n."""
+        return float(self.model.times[self.n])
+
+    def _check_z(self, z, name: str = "z") -> np.ndarray | None:
+        """``z`` as (d_y,) floats, or None when it is None or entirely NaN (no observation)."""
+        if z is None:
+            return None
+        z = np.asarray(z, dtype=float)
+        if z.ndim == 0 and self.model.d_y == 1:
+            z = z.reshape(1)
+        if z.shape != (self.model.d_y,):
+            raise ParameterError(name, f"expected shape ({self.model.d_y},), got {z.shape}")
+        return None if np.all(np.isnan(z)) else z
+
+    def _next_window(self) -> tuple[float, float]:
+        if self.n >= self.model.times.size - 1:
+            raise RuntimeError(f"the filter is at the last observation time t_{self.n}")
+        return float(self.model.times[self.n]), float(self.model.times[self.n + 1])
+
+    def config(self) -> dict[str, Any]:
+        """The filter's configuration, for result attributes."""
+        return {"filter": self.name, "model": self.model.name}
+
+    # -- the interface ---------------------------------------------------------------------------
+    def predict(self, z_next: np.ndarray | None = None) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def update(self, z: np.ndarray | None) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _record(self) -> dict[str, Any]:
+        """Per-step outputs after update: at least ``mean`` (d_x,) and ``var`` (d_x,)."""
+        return {"mean": self.x.copy(), "var": np.diag(self.P).copy()}
+
+    def _kept(self) -> dict[str, np.ndarray]:
+        """Arrays kept at chosen times (particle filters: ``particles``, ``log_weights``)."""
+        return {}
+
+    def batch_filter(self, zs: Any, keep_particles: Iterable[int] | None = None) -> xr.Dataset:
+        """Filter y_1..y_M and return the results Dataset (DESIGN.md section 4).
+
+        Parameters
+        ----------
+        zs : DataArray (time, obs) or array (M, d_y)
+            The observations; a row of NaN is a time without observation.
+        keep_particles : iterable of int, optional
+            Observation indices n in 1..M at which to keep ``particles`` (N, d_x) and
+            ``log_weights`` (N,), after the update and before resampling.
+
+        Returns
+        -------
+        xarray.Dataset
+            ``mean``, ``var`` (time, state); ``log_likelihood`` (increment), and whatever else the
+            filter records per step (``ess``, ``resampled``, ``failed``, constraint diagnostics).
+        """
+        z = observations_array(self.model, zs)
+        M = z.shape[0]
+        keep = set()
+        if keep_particles is not None:
+            keep = {int(k) for k in keep_particles}
+            bad = sorted(k for k in keep if not 1 <= k <= M)
+            if bad:
+                raise ParameterError("keep_particles", f"indices must lie in 1..{M}, got {bad}")
+        if self.n != 0:
+            raise RuntimeError("batch_filter runs from t_0: make a new filter")
+        records: dict[str, list] = {}
+        kept: dict[str, list] = {}
+        kept_n: list[int] = []
+        for n in range(M):
+            zn = z[n]
+            self.predict(zn)
+            self.update(zn)
+            rec = self._record()
+            rec["log_likelihood"] = self.log_likelihood
+            for key, val in rec.items():
+                records.setdefault(key, []).append(val)
+            if self.n in keep:
+                kept_n.append(self.n)
+                for key, val in self._kept().items():
+                    kept.setdefault(key, []).append(np.array(val, copy=True))
+        return self._dataset(records, kept, kept_n)
+
+    def _dataset(self, records: dict, kept: dict, kept_n: list[int]) -> xr.Dataset:
+        m = self.model
+        times = m.times[1:]
+        data: dict[str, Any] = {}
+        for key, vals in records.items():
+            arr = np.asarray(vals)
+            dims = ("time", "state") if arr.ndim == 2 and arr.shape[1] == m.d_x else ("time",)
+            if arr.ndim > 2 or (arr.ndim == 2 and arr.shape[1] != m.d_x):
+                continue
+            data[key] = (dims, arr)
+        coords: dict[str, Any] = {"time": times, "state": np.arange(m.d_x)}
+        for key, vals in kept.items():
+            arr = np.stack(vals)
+            dims = ("kept_time", "particle", "state")[: arr.ndim]
+            data[key] = (dims, arr)
+        if kept_n:
+            coords["kept_time"] = m.times[kept_n]
+        ds = xr.Dataset(data, coords=coords)
+        ds.attrs = cf_attrs(
+            f"{self.name} on {m.name}",
+            f"cpfw {self.name}.batch_filter",
+            {"filter": self.config(), "model": {"name": m.name, "params": m.params}},
+        )
+        ds["time"].attrs.update(long_name="time", units="model time units")
+        _describe(ds)
+        return ds
+
+
+_LONG_NAMES = {
+    "mean": "filter mean (weighted, before resampling)",
+    "var": "filter variance per component",
+    "ess": "effective sample size before resampling",
+    "log_likelihood": "increment of the log marginal likelihood estimate",
+    "resampled": "resampling done at this step (1) or not (0)",
+    "failed": "weight collapse at this step (1) or not (0)",
+    "particles": "particles after the update, before resampling",
+    "log_weights": "normalised log-weights of the kept particles",
+}
+
+
+def _describe(ds: xr.Dataset) -> None:
+    for name, long_name in _LONG_NAMES.items():
+        if name in ds:
+            ds[name].attrs["long_name"] = long_name

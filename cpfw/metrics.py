@@ -1,0 +1,37 @@
+"""Error metrics of the data-assimilation habit (DESIGN.md sections 2 and 4)."""
+
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+
+__all__ = ["nmse", "rmse", "align"]
+
+
+def align(estimate, truth) -> tuple[np.ndarray, np.ndarray]:
+    """Estimate and truth as (M, d_x) arrays on the estimate's times.
+
+    DataArrays are aligned on their ``time`` coordinate (the truth's t_0 is dropped that way);
+    plain arrays must have the same shape, or the truth one more leading row (t_0), which is dropped.
+    """
+    if isinstance(estimate, xr.DataArray) and isinstance(truth, xr.DataArray):
+        truth = truth.sel(time=estimate["time"], method="nearest", tolerance=1e-9)
+        return np.asarray(estimate.transpose("time", ...)), np.asarray(truth.transpose("time", ...))
+    e, t = np.asarray(estimate, dtype=float), np.asarray(truth, dtype=float)
+    if t.shape[0] == e.shape[0] + 1:
+        t = t[1:]
+    if e.shape != t.shape:
+        raise ValueError(f"estimate shape {e.shape} does not match truth shape {t.shape}")
+    return e, t
+
+
+def nmse(estimate, truth) -> float:
+    """NMSE = sum_n ||X_n - X^_n||^2 / sum_n ||X_n||^2 over the estimate's times (n = 1..M)."""
+    e, t = align(estimate, truth)
+    return float(np.sum((e - t) ** 2) / np.sum(t**2))
+
+
+def rmse(estimate, truth) -> np.ndarray:
+    """Root-mean-square error over the state at each time; returns (M,)."""
+    e, t = align(estimate, truth)
+    return np.sqrt(np.mean((e - t) ** 2, axis=tuple(range(1, e.ndim))))

@@ -1,0 +1,66 @@
+"""Truth and observations from a model (DESIGN.md sections 1 and 4)."""
+
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+
+from .kernels import resolve_kernel
+from .protocols import Kernel, Model
+from .results import cf_attrs
+from .rng import RngLike, as_generator
+
+__all__ = ["simulate", "time_coords"]
+
+
+def time_coords(model: Model) -> dict[str, np.ndarray]:
+    """Coordinates ``time``, ``state`` and ``obs`` of a model's Datasets."""
+    obs = getattr(model, "observed", None)
+    obs = np.arange(model.d_y) if obs is None else np.asarray(obs)
+    return {"time": model.times, "state": np.arange(model.d_x), "obs": obs}
+
+
+def simulate(model: Model, rng: RngLike, kernel: str | Kernel | None = None) -> xr.Dataset:
+    """Simulate the truth X(t_0..t_M) and observations y_1..y_M.
+
+    Returns
+    -------
+    xarray.Dataset
+        ``truth`` (time, state) on t_0..t_M; ``y`` (time, obs) with the t_0 row all NaN (there is
+        no observation at t_0), so ``y`` carries values from t_1 on. The ``obs`` coordinate is the
+        observed state index where the model has one. The truth is integrated with the model's
+        default scheme (``kernel=None``) at step ``model.h``.
+    """
+    gen = as_generator(rng)
+    k = resolve_kernel(model, kernel)
+    t = model.times
+    M = t.size - 1
+    truth = np.empty((M + 1, model.d_x))
+    y = np.full((M + 1, model.d_y), np.nan)
+    x = np.asarray(model.initial_truth(gen), dtype=float).reshape(1, model.d_x)
+    truth[0] = x[0]
+    for n in range(1, M + 1):
+        x = k.propagate(x, t[n - 1], t[n], gen)
+        truth[n] = x[0]
+        y[n] = model.sample_obs(x, gen)[0]
+    coords = time_coords(model)
+    ds = xr.Dataset(
+        {
+            "truth": (("time", "state"), truth, {"long_name": "true state X(t_n)"}),
+            "y": (("time", "obs"), y, {"long_name": "observation y_n (NaN at t_0)"}),
+        },
+        coords=coords,
+        attrs=cf_attrs(
+            f"simulation of {model.name}",
+            f"cpfw.simulate(model={model.name!r}, rng={rng if isinstance(rng, int) else 'Generator'})",
+            {
+                "model": model.name,
+                "params": model.params,
+                "rng": rng if isinstance(rng, int) else None,
+            },
+        ),
+    )
+    ds["time"].attrs.update(long_name="time", units="model time units")
+    if model.H is not None:
+        ds["H"] = (("obs", "state"), np.asarray(model.H), {"long_name": "observation matrix"})
+    return ds

@@ -1,0 +1,206 @@
+"""Stochastic Lorenz-96 with partial, noisy linear observations (DESIGN.md section 2).
+
+    dX_i = [X_{i-1} (X_{i+1} - X_{i-2}) - X_i + F] dt + sigma_x dW_i,   i = 1..d_x (periodic)
+    y_n  = H X(t_n) + U_n,  U_n ~ N(0, sigma_y^2 I),  H = rows m_1..m_{d_y} of (I + V), V_ij ~ N(0, sigma_v^2)
+
+The random parts of the model (observed indices, V, the spun-up initial state) come from the
+Generator given to the factory, so one seed gives one model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cpfw import hookimpl
+from cpfw.errors import ParameterError
+from cpfw.model import SDEModel, observation_times
+from cpfw.protocols import ExtraDrift, PluginSpec
+from cpfw.rng import RngLike, as_generator
+from cpfw.validation import check_int, check_nonnegative, check_positive, check_vector
+
+from ._lorenz96_numba import l96_em_window
+
+
+def l96_drift(x: np.ndarray, F: float) -> np.ndarray:
+    """Lorenz-96 drift with np.roll, for a batch (N, d_x) (the numpy reference)."""
+    return (np.roll(x, -1, axis=-1) - np.roll(x, 2, axis=-1)) * np.roll(x, 1, axis=-1) - x + F
+
+
+class Lorenz96(SDEModel):
+    """The stochastic Lorenz-96 model; see the module docstring and DESIGN.md section 2."""
+
+    name = "lorenz96"
+    noise_type = "scalar"
+    additive = True
+
+    def __init__(
+        self,
+        *,
+        d_x: int = 100,
+        d_y: int | None = None,
+        observed=None,
+        F: float = 8.0,
+        sigma_x: float = 0.5**0.5,
+        sigma_y: float = 0.5**0.5,
+        sigma_v: float = 5e-4,
+        h: float = 1e-3,
+        dt_obs: float = 0.1,
+        n_obs: int = 100,
+        times=None,
+        spinup: float = 5.0,
+        x0=None,
+        prior_std: float | None = None,
+        scheme: str = "euler_maruyama",
+        rng: RngLike = 0,
+    ):
+        d_x = check_int("d_x", d_x, minimum=4)
+        if observed is not None:
+            observed = np.asarray(observed)
+            if observed.ndim != 1 or not np.issubdtype(observed.dtype, np.integer):
+                raise ParameterError("observed", "must be a 1-D list of integer state indices")
+            if observed.size == 0 or observed.min() < 0 or observed.max() >= d_x:
+                raise ParameterError("observed", f"indices must lie in 0..{d_x - 1}")
+            if np.unique(observed).size != observed.size:
+                raise ParameterError("observed", "indices must be distinct")
+            if d_y is not None and int(d_y) != observed.size:
+                raise ParameterError("d_y", f"is {d_y} but {observed.size} indices are observed")
+            d_y = observed.size
+        elif d_y is None:
+            d_y = (3 * d_x) // 5
+        d_y = check_int("d_y", d_y, minimum=1)
+        if d_y > d_x:
+            raise ParameterError("d_y", f"must be <= d_x = {d_x}, got {d_y}")
+        F = float(check_vector("F", F, 1)[0])
+        sigma_x = check_nonnegative("sigma_x", sigma_x)
+        sigma_y = check_positive("sigma_y", sigma_y)
+        sigma_v = check_nonnegative("sigma_v", sigma_v)
+        h = check_positive("h", h)
+        t = observation_times(times, dt_obs, n_obs)
+        spinup = check_nonnegative("spinup", spinup)
+        prior_std = sigma_x if prior_std is None else check_nonnegative("prior_std", prior_std)
+        if not isinstance(scheme, str):
+            raise ParameterError("scheme", f"must be a scheme name, got {scheme!r}")
+        if spinup == 0:
+            if x0 is None:
+                raise ParameterError("x0", "is required when spinup = 0 (the initial state)")
+            x0 = check_vector("x0", x0, d_x)
+        elif x0 is not None:
+            raise ParameterError("x0", "is only used with spinup = 0; give one or the other")
+        gen = as_generator(rng)
+
+        self.d_x = d_x
+        self.d_w = d_x
+        self.F = F
+        self.sigma_x = sigma_x
+        self.sigma_y = sigma_y
+        self.sigma_v = sigma_v
+        self.scheme = scheme
+        # Random parts, in a fixed order: observed indices, V, spin-up.
+        if observed is None:
+            observed = np.sort(gen.choice(d_x, size=d_y, replace=False))
+        self.observed = observed.astype(np.int64)
+        V = gen.normal(0.0, sigma_v, size=(d_x, d_x)) if sigma_v > 0 else np.zeros((d_x, d_x))
+        H = (np.eye(d_x) + V)[self.observed]
+        super().__init__(times=t, h=h, H=H, R=sigma_y**2 * np.eye(d_y), d_x=d_x)
+        self.geometry = ("ring", d_x)
+        self.obs_positions = self.observed.astype(float)
+        if spinup > 0:
+            x0 = self._spin_up(spinup, gen)
+        self.x0 = np.array(x0, dtype=float)
+        self.prior_mean = self.x0.copy()
+        self.prior_std = np.full(d_x, prior_std)
+        self.params = {
+            "d_x": d_x,
+            "d_y": d_y,
+            "observed": self.observed.tolist(),
+            "F": F,
+            "sigma_x": sigma_x,
+            "sigma_y": sigma_y,
+            "sigma_v": sigma_v,
+            "h": h,
+            "times": self.times.tolist(),
+            "spinup": spinup,
+            "prior_std": prior_std,
+            "scheme": scheme,
+        }
+
+    def _spin_up(self, spinup: float, gen: np.random.Generator) -> np.ndarray:
+        """U(0,1)^d_x, EM for ``spinup`` time units, stopped at a uniformly drawn step of the second half."""
+        total = self.n_steps(0.0, spinup)
+        stop = int(gen.integers(total // 2, total + 1))
+        x = gen.uniform(0.0, 1.0, size=(1, self.d_x))
+        l96_em_window(x, stop, spinup / total, self.F, self.sigma_x, gen, self.sigma_x > 0)
+        return x[0]
+
+    # -- the SDE -------------------------------------------------------------------------------
+    def drift(self, x: np.ndarray, t: float) -> np.ndarray:
+        return l96_drift(x, self.F)
+
+    def diffusion(self, x: np.ndarray, t: float) -> float:
+        return self.sigma_x
+
+    # -- prior and truth -------------------------------------------------------------------------
+    def sample_prior(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        return self.prior_mean + self.prior_std * rng.standard_normal((n, self.d_x))
+
+    def prior_logpdf(self, x: np.ndarray) -> np.ndarray:
+        s = self.prior_std
+        z = (x - self.prior_mean) / s
+        return (
+            -0.5 * np.einsum("ij,ij->i", z, z)
+            - np.log(s).sum()
+            - 0.5 * self.d_x * np.log(2 * np.pi)
+        )
+
+    def initial_truth(self, rng: np.random.Generator) -> np.ndarray:
+        return self.x0.copy()
+
+    def fused_kernel(self, scheme: str, **params):
+        if scheme == "euler_maruyama" and not params:
+            return Lorenz96EulerMaruyama(self)
+        return None
+
+
+class Lorenz96EulerMaruyama:
+    """Fused Euler-Maruyama for Lorenz-96: one numba call per observation window.
+
+    An ``extra_drift`` callable cannot be fused; with one, this kernel runs the generic numpy
+    path of the ``euler_maruyama`` scheme (constraint plugins provide fused drifts of their own).
+    """
+
+    name = "euler_maruyama"
+    fused = True
+
+    def __init__(self, model: Lorenz96):
+        self.model = model
+
+    def propagate(
+        self,
+        x: np.ndarray,
+        t0: float,
+        t1: float,
+        rng: np.random.Generator,
+        *,
+        extra_drift: ExtraDrift | None = None,
+        noise: bool = True,
+    ) -> np.ndarray:
+        m = self.model
+        if extra_drift is not None:
+            from cpfw_plugins.schemes.euler_maruyama import EulerMaruyama
+
+            return EulerMaruyama(m).propagate(x, t0, t1, rng, extra_drift=extra_drift, noise=noise)
+        J = m.n_steps(t0, t1)
+        out = np.array(x, dtype=np.float64, order="C", copy=True)
+        l96_em_window(out, J, (t1 - t0) / J, m.F, m.sigma_x, rng, bool(noise and m.sigma_x > 0))
+        return out
+
+
+@hookimpl
+def cpfw_models():
+    return [
+        PluginSpec(
+            "lorenz96",
+            Lorenz96,
+            "Stochastic Lorenz-96 with partial noisy linear observations (the CPF paper's benchmark)",
+        )
+    ]

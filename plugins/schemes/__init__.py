@@ -1,0 +1,1 @@
+"""SDE scheme plugins (kernels K_n^h)."""

@@ -1,0 +1,86 @@
+"""Euler-Maruyama for any model (DESIGN.md section 1), vectorised over particles.
+
+    X_{j+1} = X_j + h [a(X_j, t_j) + u(X_j, t_j)] + sqrt(h) s(X_j, t_j) Z_j,   Z_j ~ N(0, I_{d_w})
+
+with u an optional extra drift (the barrier's). A window [t0, t1] is cut into J = ceil((t1-t0)/h)
+equal steps. A model may provide a fused fast path (``model.fused_kernel("euler_maruyama")``); the
+factory uses it unless ``fused=False``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cpfw import hookimpl
+from cpfw.errors import ParameterError
+from cpfw.protocols import ExtraDrift, Model, PluginSpec
+
+
+def apply_diffusion(model: Model, s, z: np.ndarray) -> np.ndarray:
+    """s(x, t) Z for a batch of draws ``z`` (N, d_w), by the model's noise type; returns (N, d_x)."""
+    if model.noise_type in ("scalar", "diagonal"):
+        return s * z
+    s = np.asarray(s)
+    if s.ndim == 2:  # (d_x, d_w), shared by every particle
+        return z @ s.T
+    return np.einsum("nij,nj->ni", s, z)
+
+
+class EulerMaruyama:
+    """The generic numpy Euler-Maruyama kernel of a model."""
+
+    name = "euler_maruyama"
+    fused = False
+
+    def __init__(self, model: Model):
+        self.model = model
+
+    def propagate(
+        self,
+        x: np.ndarray,
+        t0: float,
+        t1: float,
+        rng: np.random.Generator,
+        *,
+        extra_drift: ExtraDrift | None = None,
+        noise: bool = True,
+    ) -> np.ndarray:
+        m = self.model
+        J = m.n_steps(t0, t1)
+        dt = (t1 - t0) / J
+        sq = np.sqrt(dt)
+        out = np.array(x, dtype=np.float64, order="C", copy=True)
+        z = np.empty((out.shape[0], m.d_w))
+        for j in range(J):
+            t = t0 + j * dt
+            inc = m.drift(out, t)
+            if extra_drift is not None:
+                inc = inc + extra_drift(out, t)
+            inc *= dt
+            if noise:
+                rng.standard_normal(out=z)
+                inc += sq * apply_diffusion(m, m.diffusion(out, t), z)
+            out += inc
+        return out
+
+
+def make_euler_maruyama(model: Model, *, fused: bool = True):
+    """The model's fused Euler-Maruyama if it has one (and ``fused``), else the generic numpy one."""
+    if not isinstance(fused, bool):
+        raise ParameterError("fused", f"must be True or False, got {fused!r}")
+    if fused:
+        k = model.fused_kernel("euler_maruyama")
+        if k is not None:
+            return k
+    return EulerMaruyama(model)
+
+
+@hookimpl
+def cpfw_schemes():
+    return [
+        PluginSpec(
+            "euler_maruyama",
+            make_euler_maruyama,
+            "Euler-Maruyama, vectorised over particles; uses a model's fused path when it has one",
+        )
+    ]

@@ -1,0 +1,63 @@
+"""The exact transition of a linear-Gaussian SDE: X(t1) = F X(t0) + w, w ~ N(0, Q) (Van Loan).
+
+Needs a model with ``transition(t0, t1) -> (F, Q)`` (``linear_gaussian`` has one).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cpfw import hookimpl
+from cpfw.errors import ParameterError
+from cpfw.protocols import ExtraDrift, Model, PluginSpec
+
+
+class ExactLinear:
+    name = "exact_linear"
+    fused = False
+
+    def __init__(self, model: Model):
+        if not callable(getattr(model, "transition", None)):
+            raise ParameterError(
+                "model",
+                f"exact_linear needs a linear model with transition(t0, t1); {model.name!r} has none",
+            )
+        self.model = model
+        self._chol: dict[tuple[float, float], np.ndarray] = {}
+
+    def propagate(
+        self,
+        x: np.ndarray,
+        t0: float,
+        t1: float,
+        rng: np.random.Generator,
+        *,
+        extra_drift: ExtraDrift | None = None,
+        noise: bool = True,
+    ) -> np.ndarray:
+        if extra_drift is not None:
+            raise ParameterError(
+                "extra_drift", "the exact linear transition cannot add a drift; use euler_maruyama"
+            )
+        F, Q = self.model.transition(t0, t1)
+        out = x @ F.T
+        if noise:
+            key = (F.tobytes(), Q.tobytes())
+            L = self._chol.get(key)
+            if L is None:
+                w, V = np.linalg.eigh(Q)  # Q may be singular (B of low rank)
+                L = V * np.sqrt(np.clip(w, 0.0, None))
+                self._chol[key] = L
+            out += rng.standard_normal(out.shape) @ L.T
+        return np.ascontiguousarray(out)
+
+
+@hookimpl
+def cpfw_schemes():
+    return [
+        PluginSpec(
+            "exact_linear",
+            ExactLinear,
+            "Exact Gaussian transition of a linear SDE (F, Q by Van Loan's method)",
+        )
+    ]
