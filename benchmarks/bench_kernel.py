@@ -19,9 +19,9 @@ import argparse  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
+from cpfw_plugins.models._lorenz96_numba import draw_normals  # noqa: E402
 
 import cpfw  # noqa: E402
-from cpfw_plugins.models._lorenz96_numba import draw_normals  # noqa: E402
 
 
 def best_of(fn, repeat: int) -> float:

@@ -14,8 +14,22 @@ def test_plugins_command_lists_kinds(capsys):
 
 def test_simulate_writes_netcdf(tmp_path):
     out = tmp_path / "data.nc"
-    cmd = [sys.executable, "-m", "cpfw.cli", "simulate", "--model", "lorenz96",
-           "--param", "d_x=20", "--param", "n_obs=5", "--seed", "0", "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "cpfw.cli",
+        "simulate",
+        "--model",
+        "lorenz96",
+        "--param",
+        "d_x=20",
+        "--param",
+        "n_obs=5",
+        "--seed",
+        "0",
+        "--out",
+        str(out),
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     with xr.open_dataset(out) as ds:
@@ -23,8 +37,22 @@ def test_simulate_writes_netcdf(tmp_path):
 
 
 def test_argument_errors_exit_2_with_one_line(capsys):
-    assert main(["simulate", "--model", "lorenz96", "--param", "d_x=4", "--param", "d_y=9",
-                 "--out", "x.nc"]) == 2
+    assert (
+        main(
+            [
+                "simulate",
+                "--model",
+                "lorenz96",
+                "--param",
+                "d_x=4",
+                "--param",
+                "d_y=9",
+                "--out",
+                "x.nc",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "d_y" in err[0]
     assert main(["simulate", "--model", "lorenz96"]) == 2

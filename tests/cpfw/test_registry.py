@@ -116,7 +116,11 @@ def test_broken_plugin_warns_and_the_rest_works(monkeypatch):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         reg = registry_mod.Registry()
-    mine = [w for w in caught if issubclass(w.category, PluginLoadWarning) and "broken" in str(w.message)]
+    mine = [
+        w
+        for w in caught
+        if issubclass(w.category, PluginLoadWarning) and "broken" in str(w.message)
+    ]
     assert len(mine) == 1
     assert "broken_pkg.plugin" in str(mine[0].message) and "scipyx" in str(mine[0].message)
     assert reg.get("filters", "good_filter").provider.startswith("broken-dist")

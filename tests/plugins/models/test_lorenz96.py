@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from cpfw_plugins.models._lorenz96_numba import l96_drift_numba
+from cpfw_plugins.models.lorenz96 import l96_drift
 
 import cpfw
 from cpfw.errors import ParameterError
-from cpfw_plugins.models._lorenz96_numba import l96_drift_numba
-from cpfw_plugins.models.lorenz96 import l96_drift
 
 
 def test_defaults_follow_the_paper():
@@ -99,9 +99,12 @@ def test_fused_and_generic_increments_agree_in_distribution():
     n = 20000
     x = np.repeat(m.x0[None, :], n, axis=0)
     inc_f = cpfw.make_kernel("euler_maruyama", m).propagate(x, 0, 0.1, np.random.default_rng(4)) - x
-    inc_g = cpfw.make_kernel("euler_maruyama", m, fused=False).propagate(
-        x, 0, 0.1, np.random.default_rng(5)
-    ) - x
+    inc_g = (
+        cpfw.make_kernel("euler_maruyama", m, fused=False).propagate(
+            x, 0, 0.1, np.random.default_rng(5)
+        )
+        - x
+    )
     mf, mg = inc_f.mean(0), inc_g.mean(0)
     vf, vg = inc_f.var(0, ddof=1), inc_g.var(0, ddof=1)
     # difference of two independent sample means: sd = sqrt((vf + vg) / n); of sample variances:

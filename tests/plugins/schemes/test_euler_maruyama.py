@@ -63,8 +63,9 @@ def test_extra_drift_is_added():
     m = cpfw.make_model("linear_gaussian", A=A, B=B, h=0.01)
     k = cpfw.make_kernel("euler_maruyama", m)
     x = np.zeros((3, 2))
-    out = k.propagate(x, 0, 0.5, np.random.default_rng(0), noise=False,
-                      extra_drift=lambda x, t: np.ones_like(x))
+    out = k.propagate(
+        x, 0, 0.5, np.random.default_rng(0), noise=False, extra_drift=lambda x, t: np.ones_like(x)
+    )
     ref = np.zeros(2)
     for _ in range(50):
         ref = ref + 0.01 * (A @ ref + 1.0)
