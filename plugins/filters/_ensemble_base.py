@@ -1,0 +1,286 @@
+"""The ensemble-filter base class: forecast (with ``constraint=``), inflation, rotation, estimates.
+
+An ensemble filter keeps N equally weighted members (N, d_x). ``predict`` moves them through the
+kernel K_n (or the constrained kernel K^_n of a constraint, exactly as
+:meth:`cpfw.particle.ParticleFilter._propagate` does: the barrier drift is a property of the
+kernel). ``update`` drops the NaN components of z (the rows of H and the rows and columns of R),
+runs the subclass's analysis, then inflates the analysis anomalies by ``infl`` and, with ``rot``,
+applies a random mean-preserving rotation to them. Estimates are the ensemble mean and the sample
+covariance (ddof = 1); ``log_likelihood`` is the analysis's Gaussian innovation likelihood
+log N(z; mean(H E), cov(H E) + R) (DESIGN.md section 1).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from cpfw.errors import ParameterError
+from cpfw.filtering import FilterBase
+from cpfw.particle import resolve_constraint
+from cpfw.protocols import Constraint, Kernel, Model, Window
+from cpfw.rng import RngLike
+from cpfw.validation import check_int
+
+from ._enkf_analysis import ObsNoise
+
+__all__ = ["EnsembleFilter", "check_infl", "check_rot", "random_rotation"]
+
+
+def check_infl(infl: float) -> float:
+    """``infl`` as a float if it is a finite number >= 1."""
+    try:
+        v = float(infl)
+    except (TypeError, ValueError):
+        raise ParameterError("infl", f"expected a number >= 1, got {infl!r}") from None
+    if not np.isfinite(v) or v < 1.0:
+        raise ParameterError(
+            "infl", f"must be a finite number >= 1 (1 = no inflation), got {infl!r}"
+        )
+    return v
+
+
+def check_rot(rot: bool) -> bool:
+    if not isinstance(rot, bool | np.bool_):
+        raise ParameterError("rot", f"must be True or False, got {rot!r}")
+    return bool(rot)
+
+
+def _complement_basis(N: int) -> np.ndarray:
+    """An orthonormal basis (N, N - 1) of the complement of the ones vector."""
+    M = np.eye(N)
+    M[:, 0] = 1.0
+    Q, _ = np.linalg.qr(M)
+    return Q[:, 1:]
+
+
+def random_rotation(
+    N: int, rng: np.random.Generator, basis: np.ndarray | None = None
+) -> np.ndarray:
+    """A Haar-random N x N orthogonal matrix Omega with Omega 1 = 1 (it preserves the ensemble mean).
+
+    Omega = 1 1^T / N + V Q V^T, V an orthonormal basis of 1-perp, Q Haar on O(N - 1) (QR of a
+    Gaussian matrix with the signs of diag(R) fixed).
+    """
+    V = _complement_basis(N) if basis is None else basis
+    G = rng.standard_normal((N - 1, N - 1))
+    Q, Rr = np.linalg.qr(G)
+    Q *= np.sign(np.diag(Rr))[None, :]
+    return np.full((N, N), 1.0 / N) + V @ Q @ V.T
+
+
+class EnsembleFilter(FilterBase):
+    """Shared parts of the ensemble Kalman filters. Subclasses implement :meth:`_analysis`.
+
+    Parameters
+    ----------
+    model : Model
+    N : int
+        Ensemble size (>= 2).
+    rng : int, SeedSequence or Generator
+        The source of every random draw of this filter.
+    kernel : None, str or Kernel
+        None: the model's default scheme.
+    constraint : None, str or Constraint
+        Restrict the forecast dynamics to sets C_n (e.g. the barrier drift); a name is built with
+        defaults. A constraint that returns proposal log-weights or masks the likelihood cannot be
+        used by an ensemble Kalman filter (an error naming ``constraint``).
+    infl : float >= 1
+        Multiplicative inflation of the analysis anomalies: x^i <- xbar_a + infl (x^i - xbar_a).
+    rot : bool
+        Apply a random mean-preserving rotation to the analysis anomalies.
+
+    Attributes
+    ----------
+    ensemble : ndarray (N, d_x)
+        The current members.
+    x, P, x_prior, P_prior, x_post, P_post
+        Ensemble mean (d_x,) and sample covariance (d_x, d_x; ddof = 1, computed on demand).
+    var : ndarray (d_x,)
+        Per-component sample variance of the current members.
+    """
+
+    name = "ensemble"
+
+    def __init__(
+        self,
+        model: Model,
+        *,
+        N: int = 100,
+        rng: RngLike = 0,
+        kernel: str | Kernel | None = None,
+        constraint: str | Constraint | None = None,
+        infl: float = 1.0,
+        rot: bool = False,
+    ):
+        self.N = check_int("N", N, minimum=2)
+        self.infl = check_infl(infl)
+        self.rot = check_rot(rot)
+        self._check_model(model)
+        self.constraint = resolve_constraint(constraint)
+        super().__init__(model, rng=rng, kernel=kernel)
+        self.ckernel = (
+            None if self.constraint is None else self.constraint.constrain(self.kernel, model)
+        )
+        prior = None
+        if self.constraint is not None:
+            prior = self.constraint.sample_prior(model, self.N, self.rng)
+        if prior is None:
+            prior = model.sample_prior(self.N, self.rng)
+        self.ensemble = np.ascontiguousarray(prior, dtype=np.float64)
+        if self.ensemble.shape != (self.N, model.d_x):
+            raise ParameterError(
+                "model",
+                f"sample_prior returned {self.ensemble.shape}, expected ({self.N}, {model.d_x})",
+            )
+        self.failed = False
+        self.n_failed = 0
+        self.diagnostics: dict[str, float] = {}
+        self._noise: dict[bytes, ObsNoise] = {}
+        self._rot_basis: np.ndarray | None = None
+        self._set_estimate(prior=True, post=True)
+
+    def _check_model(self, model: Model) -> None:
+        """Subclass hook: refuse a model the analysis cannot use (before any work is done)."""
+
+    # -- estimates -------------------------------------------------------------------------------
+    def _set_estimate(self, prior: bool = False, post: bool = False) -> None:
+        E = self.ensemble
+        self.x = E.mean(axis=0)
+        self.var = E.var(axis=0, ddof=1)
+        self._P_src = E
+        if prior:
+            self.x_prior, self._P_prior_src = self.x, E
+        if post:
+            self.x_post, self._P_post_src = self.x, E
+
+    @staticmethod
+    def _cov(E: np.ndarray) -> np.ndarray:
+        A = E - E.mean(axis=0)
+        return A.T @ A / (E.shape[0] - 1)
+
+    @property
+    def P(self) -> np.ndarray:
+        """Sample covariance (d_x, d_x) of the current members (ddof = 1)."""
+        return self._cov(self._P_src)
+
+    @property
+    def P_prior(self) -> np.ndarray:
+        return self._cov(self._P_prior_src)
+
+    @property
+    def P_post(self) -> np.ndarray:
+        return self._cov(self._P_post_src)
+
+    # -- forecast ------------------------------------------------------------------------------
+    def predict(self, z_next: np.ndarray | None = None) -> None:
+        """Move the members to t_{n+1} through K (or K^ with a constraint, which reads ``z_next``)."""
+        z_next = self._check_z(z_next, "z_next")
+        t0, t1 = self._next_window()
+        self.diagnostics = {}
+        if self.ckernel is not None:
+            window = Window(self.n + 1, t0, t1, self._z_prev, z_next)
+            out = self.ckernel.propagate_window(self.ensemble, window, self.rng)
+            if out.log_weight is not None:
+                raise ParameterError(
+                    "constraint",
+                    f"{self.constraint.name!r} returned proposal log-weights; an ensemble Kalman "
+                    "filter cannot weight its members (use a constraint that defines the "
+                    "constrained model, e.g. the barrier without the proposal correction)",
+                )
+            self.ensemble = np.ascontiguousarray(out.x, dtype=np.float64)
+            self.diagnostics = dict(out.diagnostics)
+        else:
+            self.ensemble = self.kernel.propagate(self.ensemble, t0, t1, self.rng)
+        self.n += 1
+        self._set_estimate(prior=True)
+
+    # -- analysis -------------------------------------------------------------------------------
+    def _obs_noise(self, mask: np.ndarray) -> ObsNoise:
+        key = mask.tobytes()
+        got = self._noise.get(key)
+        if got is None:
+            got = ObsNoise(self.model.R, np.flatnonzero(mask))
+            if len(self._noise) < 64:
+                self._noise[key] = got
+        return got
+
+    def _analysis(
+        self, E: np.ndarray, HE: np.ndarray, z: np.ndarray, noise: ObsNoise, mask: np.ndarray
+    ) -> tuple[np.ndarray, float]:  # pragma: no cover - abstract
+        """Analysis ensemble (N, d_x) and Gaussian innovation log-likelihood of the observed z."""
+        raise NotImplementedError
+
+    def update(self, z: np.ndarray | None) -> None:
+        """Assimilate z (d_y,); NaN components are left out; None or all-NaN: no analysis."""
+        z = self._check_z(z)
+        self.failed = False
+        if z is not None and self.constraint is not None:
+            mask_w = self.constraint.log_weight_mask(z, self.ensemble, self.model)
+            if mask_w is not None:
+                raise ParameterError(
+                    "constraint",
+                    f"{self.constraint.name!r} truncates the likelihood; an ensemble Kalman filter "
+                    "has no weights to truncate (use a constraint on the dynamics)",
+                )
+        if z is None:
+            self.log_likelihood = 0.0
+        else:
+            mask = ~np.isnan(z)
+            noise = self._obs_noise(mask)
+            HE = self.model.obs_mean(self.ensemble)[:, mask]
+            Ea, loglik = self._analysis(self.ensemble, HE, z[mask], noise, mask)
+            Ea = self._inflate_rotate(Ea)
+            if np.all(np.isfinite(Ea)):
+                self.ensemble = np.ascontiguousarray(Ea)
+                self.log_likelihood = float(loglik)
+                self.log_likelihood_total += self.log_likelihood
+            else:  # record the failure and keep the forecast members
+                self.failed = True
+                self.n_failed += 1
+                self.log_likelihood = float("nan")
+        self._z_prev = z
+        self._set_estimate(post=True)
+
+    def _inflate_rotate(self, Ea: np.ndarray) -> np.ndarray:
+        if self.infl == 1.0 and not self.rot:
+            return Ea
+        mean = Ea.mean(axis=0)
+        A = Ea - mean
+        if self.rot:
+            if self._rot_basis is None:
+                self._rot_basis = _complement_basis(self.N)
+            A = random_rotation(self.N, self.rng, self._rot_basis) @ A
+        if self.infl != 1.0:
+            A *= self.infl
+        return mean + A
+
+    # -- output ------------------------------------------------------------------------------
+    def _record(self) -> dict[str, Any]:
+        rec: dict[str, Any] = {
+            "mean": self.x_post.copy(),
+            "var": self.var.copy(),
+            "ess": float(self.N),  # equally weighted members
+            "resampled": 0,
+            "failed": int(self.failed),
+        }
+        rec.update(self.diagnostics)
+        return rec
+
+    def _kept(self) -> dict[str, np.ndarray]:
+        return {
+            "particles": self._P_post_src,
+            "log_weights": np.full(self.N, -np.log(self.N)),
+        }
+
+    def config(self) -> dict[str, Any]:
+        return {
+            "filter": self.name,
+            "N": self.N,
+            "infl": self.infl,
+            "rot": self.rot,
+            "kernel": getattr(self.kernel, "name", type(self.kernel).__name__),
+            "constraint": None if self.constraint is None else self.constraint.name,
+            "constraint_params": getattr(self.constraint, "params", None),
+        }

@@ -1,0 +1,186 @@
+"""``filterpy_enkf``: filterpy.kalman.EnsembleKalmanFilter run behind cpfw's filter API.
+
+A reference implementation for the vectorised ``enkf`` (same method: perturbed observations,
+Crassidis & Junkins' formulation), and the peer of the speed benchmark. filterpy loops over
+members in Python; that slowness is the point of the comparison.
+
+How the adapter maps the model onto filterpy:
+
+- ``fx(x, dt)`` advances one member over the current window with the cpfw kernel (noise included),
+  so filterpy's process noise Q is zero;
+- ``hx(x)`` is the model's observation mean restricted to the observed components of z (NaN
+  components are dropped from z, hx and R for that update);
+- filterpy draws its noise with the global ``numpy.random.multivariate_normal``; the adapter routes
+  those draws to this filter's Generator (a zero covariance gives zeros without a draw) while
+  filterpy runs, so results are reproducible. This swaps a module global for the duration of a
+  call: do not run two adapters in threads of one process;
+- the initial members are ``model.sample_prior(N, rng)``, as for every cpfw filter.
+
+``x``/``P`` are filterpy's own (after update, P = P_prior - K S K^T, the formula, not the sample
+covariance of the updated members). ``log_likelihood`` is log N(z; mean(H E), S) with filterpy's S.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from typing import Any
+
+import filterpy.kalman.ensemble_kalman_filter as _fp_enkf
+import numpy as np
+from filterpy.kalman import EnsembleKalmanFilter
+
+from cpfw import hookimpl
+from cpfw.filtering import FilterBase
+from cpfw.protocols import Kernel, Model, PluginSpec
+from cpfw.rng import RngLike
+from cpfw.validation import check_int
+
+__all__ = ["FilterpyEnKF"]
+
+_LOG2PI = np.log(2.0 * np.pi)
+
+
+@contextlib.contextmanager
+def _filterpy_rng(rng: np.random.Generator | None):
+    """Route filterpy's multivariate_normal to ``rng`` (None: return the mean, no draw)."""
+
+    def mvn(mean, cov, size=None):
+        mean = np.asarray(mean, dtype=float)
+        n = 1 if size is None else int(size)
+        if rng is None or not np.any(cov):
+            out = np.broadcast_to(mean, (n, mean.size)).copy()
+        else:
+            out = rng.multivariate_normal(mean, cov, size=n)
+        return out if size is not None else out[0]
+
+    saved = _fp_enkf.multivariate_normal
+    _fp_enkf.multivariate_normal = mvn
+    try:
+        yield
+    finally:
+        _fp_enkf.multivariate_normal = saved
+
+
+class FilterpyEnKF(FilterBase):
+    """filterpy's EnsembleKalmanFilter behind the cpfw API (see the module docstring).
+
+    Parameters
+    ----------
+    model : Model
+    N : int
+        Ensemble size (>= 2).
+    rng : int, SeedSequence or Generator
+    kernel : None, str or Kernel
+        None: the model's default scheme; called once per member per window (filterpy's loop).
+    """
+
+    name = "filterpy_enkf"
+
+    def __init__(
+        self,
+        model: Model,
+        *,
+        N: int = 100,
+        rng: RngLike = 0,
+        kernel: str | Kernel | None = None,
+    ):
+        self.N = check_int("N", N, minimum=2)
+        super().__init__(model, rng=rng, kernel=kernel)
+        E = np.ascontiguousarray(model.sample_prior(self.N, self.rng), dtype=np.float64)
+        x0 = E.mean(axis=0)
+        P0 = np.cov(E, rowvar=False, ddof=1).reshape(model.d_x, model.d_x)
+        with _filterpy_rng(None):  # filterpy's own initial draw is replaced by E below
+            self.kf = EnsembleKalmanFilter(
+                x=x0, P=P0, dim_z=model.d_y, dt=1.0, N=self.N, hx=self._hx, fx=self._fx
+            )
+        self.kf.sigmas = E
+        self.kf.Q = np.zeros((model.d_x, model.d_x))
+        self._window = (0.0, 0.0)
+        self._obs_idx = np.arange(model.d_y)
+        self.failed = False
+
+    # -- filterpy's callbacks ----------------------------------------------------------------------
+    def _fx(self, x: np.ndarray, dt: float) -> np.ndarray:
+        t0, t1 = self._window
+        return self.kernel.propagate(x[None, :], t0, t1, self.rng)[0]
+
+    def _hx(self, x: np.ndarray) -> np.ndarray:
+        return self.model.obs_mean(x[None, :])[0, self._obs_idx]
+
+    # -- filterpy's attributes ---------------------------------------------------------------------
+    @property
+    def ensemble(self) -> np.ndarray:
+        return self.kf.sigmas
+
+    x = property(lambda self: self.kf.x)
+    P = property(lambda self: self.kf.P)
+    x_prior = property(lambda self: self.kf.x_prior)
+    P_prior = property(lambda self: self.kf.P_prior)
+    x_post = property(lambda self: self.kf.x_post)
+    P_post = property(lambda self: self.kf.P_post)
+
+    # -- the steps ---------------------------------------------------------------------------------
+    def predict(self, z_next: np.ndarray | None = None) -> None:
+        self._check_z(z_next, "z_next")
+        t0, t1 = self._next_window()
+        self._window = (t0, t1)
+        self.kf.dt = t1 - t0
+        with _filterpy_rng(self.rng):
+            self.kf.predict()
+        self.n += 1
+
+    def update(self, z: np.ndarray | None) -> None:
+        z = self._check_z(z)
+        self.failed = False
+        kf = self.kf
+        if z is None:
+            kf.update(None)
+            self.log_likelihood = 0.0
+        else:
+            mask = ~np.isnan(z)
+            idx = np.flatnonzero(mask)
+            self._obs_idx = idx
+            kf.dim_z = idx.size
+            kf._mean_z = np.zeros(idx.size)
+            kf.R = self.model.R[np.ix_(idx, idx)]
+            zo = z[idx]
+            innov = zo - self.model.obs_mean(kf.sigmas)[:, idx].mean(axis=0)
+            with _filterpy_rng(self.rng):
+                kf.update(zo)
+            S = kf.S
+            sign, logdet = np.linalg.slogdet(S)
+            q = float(innov @ np.linalg.solve(S, innov))
+            self.log_likelihood = -0.5 * (q + logdet + idx.size * _LOG2PI)
+            self.failed = not (sign > 0 and np.all(np.isfinite(kf.sigmas)))
+            self.log_likelihood_total += self.log_likelihood
+        self._z_prev = z
+
+    def _record(self) -> dict[str, Any]:
+        return {
+            "mean": np.array(self.kf.x_post, copy=True),
+            "var": np.diag(self.kf.P_post).copy(),
+            "ess": float(self.N),
+            "resampled": 0,
+            "failed": int(self.failed),
+        }
+
+    def _kept(self) -> dict[str, np.ndarray]:
+        return {"particles": self.kf.sigmas, "log_weights": np.full(self.N, -np.log(self.N))}
+
+    def config(self) -> dict[str, Any]:
+        return {
+            "filter": self.name,
+            "N": self.N,
+            "kernel": getattr(self.kernel, "name", type(self.kernel).__name__),
+        }
+
+
+@hookimpl
+def cpfw_filters():
+    return [
+        PluginSpec(
+            "filterpy_enkf",
+            FilterpyEnKF,
+            "filterpy's EnsembleKalmanFilter behind the cpfw API (slow reference for enkf)",
+        )
+    ]
