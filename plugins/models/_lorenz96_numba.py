@@ -62,3 +62,82 @@ def draw_normals(n, rng):
     for _ in range(n):
         s += rng.standard_normal()
     return s
+
+
+# -- the barrier constraint (DESIGN.md section 2), fused ------------------------------------------
+@njit(cache=True)
+def _expit(z):
+    if z >= 0.0:
+        return 1.0 / (1.0 + np.exp(-z))
+    e = np.exp(z)
+    return e / (1.0 + e)
+
+
+@njit(cache=True)
+def _barrier_force(x, HT, H, w, c, coef, k, p, Q, R, U):
+    """U = coef * zeta * H^T W (c - H x) per particle (W = diag(w)), into U (N, d).
+
+    zeta = expit(k (J - p)), J = 1/2 sum_o w_o (c_o - (H x)_o)^2; Q, R are (N, d_o) scratch.
+    """
+    np.dot(x, HT, Q)
+    n, d_o = Q.shape
+    for i in range(n):
+        J = 0.0
+        for o in range(d_o):
+            r = c[o] - Q[i, o]
+            wr = w[o] * r
+            J += r * wr
+            R[i, o] = wr
+        z = coef * _expit(k * (0.5 * J - p))
+        for o in range(d_o):
+            R[i, o] *= z
+    np.dot(R, H, U)
+
+
+@njit(cache=True)
+def l96_barrier_drift(x, F, H, w, c, coef, k, p):
+    """Lorenz-96 drift plus the barrier drift for a batch (N, d) at centre c (d_o,); for tests."""
+    n, d = x.shape
+    d_o = H.shape[0]
+    HT = np.ascontiguousarray(H.T)
+    Q = np.empty((n, d_o))
+    R = np.empty((n, d_o))
+    U = np.empty((n, d))
+    _barrier_force(x, HT, H, w, c, coef, k, p, Q, R, U)
+    return l96_drift_numba(x, F) + U
+
+
+@njit(cache=True)
+def l96_barrier_window(x, n_steps, h, F, sigma, H, w, c0, c1, coef, k, p, rng, noise):
+    """Euler-Maruyama with the moving-centre barrier over one window, in place on ``x`` (N, d).
+
+    Step j (left end t0 + j h) uses the centre c = c0 + (j / n_steps) (c1 - c0) and the drift
+    a(x) + coef * zeta(x) H^T W (c - H x), coef = mu sigma^2. The two products with H run as
+    matrix products over all particles (BLAS), so the loop is step-major; the Gaussian draws come
+    from ``rng`` in the order step, particle, component.
+    """
+    n, d = x.shape
+    d_o = H.shape[0]
+    HT = np.ascontiguousarray(H.T)
+    Q = np.empty((n, d_o))
+    R = np.empty((n, d_o))
+    U = np.empty((n, d))
+    c = np.empty(d_o)
+    buf = np.empty(d + 3)
+    sq = sigma * np.sqrt(h)
+    for j in range(n_steps):
+        s = j / n_steps
+        for o in range(d_o):
+            c[o] = c0[o] + s * (c1[o] - c0[o])
+        _barrier_force(x, HT, H, w, c, coef, k, p, Q, R, U)
+        for i in range(n):
+            buf[2 : d + 2] = x[i]
+            _fill_halo(buf, d)
+            if noise:
+                for m in range(d):
+                    a = buf[m + 1] * (buf[m + 3] - buf[m]) - buf[m + 2] + F + U[i, m]
+                    x[i, m] = buf[m + 2] + h * a + sq * rng.standard_normal()
+            else:
+                for m in range(d):
+                    a = buf[m + 1] * (buf[m + 3] - buf[m]) - buf[m + 2] + F + U[i, m]
+                    x[i, m] = buf[m + 2] + h * a

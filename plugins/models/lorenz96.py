@@ -18,7 +18,7 @@ from cpfw.protocols import ExtraDrift, PluginSpec
 from cpfw.rng import RngLike, as_generator
 from cpfw.validation import check_int, check_nonnegative, check_positive, check_vector
 
-from ._lorenz96_numba import l96_em_window
+from ._lorenz96_numba import l96_barrier_window, l96_em_window
 
 
 def l96_drift(x: np.ndarray, F: float) -> np.ndarray:
@@ -192,6 +192,50 @@ class Lorenz96EulerMaruyama:
         J = m.n_steps(t0, t1)
         out = np.array(x, dtype=np.float64, order="C", copy=True)
         l96_em_window(out, J, (t1 - t0) / J, m.F, m.sigma_x, rng, bool(noise and m.sigma_x > 0))
+        return out
+
+    def propagate_barrier(
+        self,
+        x: np.ndarray,
+        t0: float,
+        t1: float,
+        rng: np.random.Generator,
+        *,
+        H: np.ndarray,
+        w: np.ndarray,
+        c_start: np.ndarray,
+        c_end: np.ndarray,
+        mu: float,
+        k: float,
+        p: float,
+        noise: bool = True,
+    ) -> np.ndarray:
+        """EM with the moving-centre barrier drift, fused (the ``barrier`` constraint's fast path).
+
+        Drift a(x) + mu sigma_x^2 zeta_t(x) H^T diag(w) (c(t) - H x), zeta_t = expit(k (J_t - p)),
+        J_t = 1/2 sum_o w_o (c(t) - H x)_o^2, c(t) moving linearly from ``c_start`` at t0 to
+        ``c_end`` at t1 (evaluated at the left end of each step); DESIGN.md section 2.
+        ``H`` (d_o, d_x), ``w`` (d_o,) the diagonal of R_oo^{-1}. Returns the states at t1.
+        """
+        m = self.model
+        J = m.n_steps(t0, t1)
+        out = np.array(x, dtype=np.float64, order="C", copy=True)
+        l96_barrier_window(
+            out,
+            J,
+            (t1 - t0) / J,
+            m.F,
+            m.sigma_x,
+            np.ascontiguousarray(H, dtype=np.float64),
+            np.ascontiguousarray(w, dtype=np.float64),
+            np.ascontiguousarray(c_start, dtype=np.float64),
+            np.ascontiguousarray(c_end, dtype=np.float64),
+            float(mu) * m.sigma_x**2,
+            float(k),
+            float(p),
+            rng,
+            bool(noise and m.sigma_x > 0),
+        )
         return out
 
 

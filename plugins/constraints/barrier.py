@@ -1,0 +1,301 @@
+"""The barrier constraint (plugin ``barrier``): the approximate K^_n of the CPF experiments.
+
+DESIGN.md section 2. Within [t_{n-1}, t_n] a centre in observation space moves linearly,
+
+    c(t) = c_{n-1} + (t - t_{n-1}) / (t_n - t_{n-1}) (y_n - c_{n-1}),
+
+c_0 = H mean(x^i) of the particles passed in, c_{n-1} = y_{n-1} for n >= 2 (a component missing in
+y_{n-1} takes H mean(x) instead), evaluated at the left end of each Euler-Maruyama step. With
+J_t(x) = 1/2 ||c(t) - H_o x||^2_{R_oo^{-1}} over the components o observed in y_n,
+
+    zeta_t(x) = expit(k (J_t(x) - p)),   B_t(x) = (1/k) log(1 + exp(k (J_t(x) - p))),   grad B = zeta grad J,
+    dX = [a(X) - mu s s^T grad B_t(X)] dt + s dW,
+
+which for additive isotropic noise s = sigma_x I and R = sigma_y^2 I is the fast path
+a(X) + mu (sigma_x^2 / sigma_y^2) zeta_t(X) H^T (c(t) - H X). A kernel with a fused barrier step
+(``propagate_barrier``, e.g. Lorenz-96's numba kernel) is used when it has one; otherwise the drift
+goes through the kernel's ``extra_drift`` option (generic numpy, any noise type). With a fixed
+``region`` the barrier uses that set's level function and bound instead of the moving J_t.
+
+The weights stay g_n: the barrier defines the constrained model, it is not a proposal. The option
+``as_proposal=True`` (named ``barrier_proposal`` in outputs) uses the same drift as a proposal for
+the *unconstrained* model, with the Girsanov path weight (s general: u = s v, v = -mu s^T grad B)
+
+    log w = sum_j [ -sqrt(h) <v_j, Z_j> - h ||v_j||^2 / 2 ]
+          = sum_j [ -<u_j, sigma sqrt(h) Z_j> / sigma^2 - h ||u_j||^2 / (2 sigma^2) ]   (s = sigma I),
+
+returned as Propagation.log_weight, so the filter targets pi_n (of the Euler-Maruyama model with
+step h: the proposal runs its own EM loop, since it needs the increments Z_j).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.special import expit
+
+from cpfw import hookimpl
+from cpfw.errors import ParameterError
+from cpfw.protocols import Kernel, Model, PluginSpec, Propagation, Window
+from cpfw.validation import check_nonnegative, check_positive
+
+from .base import ConstraintBase
+from .sets import ConstraintSet, LikelihoodFamily, LikelihoodSet
+
+__all__ = ["Barrier", "BarrierKernel", "GuidedBarrierKernel", "sst_times", "st_times"]
+
+
+# -- s s^T g and s^T g for every noise type ---------------------------------------------------------
+def st_times(model: Model, s, g: np.ndarray) -> np.ndarray:
+    """s^T g per particle for g (N, d_x); returns (N, d_w)."""
+    if model.noise_type in ("scalar", "diagonal"):
+        return s * g
+    s = np.asarray(s)
+    if s.ndim == 2:
+        return g @ s
+    return np.einsum("nij,ni->nj", s, g)
+
+
+def sst_times(model: Model, s, g: np.ndarray) -> np.ndarray:
+    """s s^T g per particle for g (N, d_x); returns (N, d_x)."""
+    if model.noise_type in ("scalar", "diagonal"):
+        return (s * s) * g
+    s = np.asarray(s)
+    if s.ndim == 2:
+        return (g @ s) @ s.T
+    return np.einsum("nij,nj->ni", s, np.einsum("nij,ni->nj", s, g))
+
+
+def supports_extra_drift(kernel: Kernel, model: Model) -> bool:
+    """True when ``kernel.propagate`` accepts an extra drift (probed on an empty batch, own RNG)."""
+    t0 = float(model.times[0])
+    try:
+        kernel.propagate(
+            np.zeros((0, model.d_x)),
+            t0,
+            t0 + model.h,
+            np.random.default_rng(0),
+            extra_drift=lambda x, t: np.zeros_like(x),
+        )
+    except (ParameterError, TypeError, NotImplementedError):
+        return False
+    return True
+
+
+class Barrier(ConstraintBase):
+    """The barrier constraint; see the module docstring.
+
+    Parameters
+    ----------
+    mu : float >= 0
+        Barrier strength (default 50; mu = 0 is the unconstrained kernel).
+    k : float > 0
+        Sharpness of the softplus switch (default 100).
+    p : float > 0
+        Level of C_n = {log g_n > -p} (default 8 as the seed text; the authors' code uses 4).
+    prior_side, prior_box, region
+        See :class:`~.base.ConstraintBase` (C_0 and a fixed C_n).
+    as_proposal : bool
+        False (default): the constrained model pi^_n (weights g_n). True: a proposal for the
+        unconstrained model with the Girsanov weight (targets pi_n); the prior stays pi_0.
+    fused : bool
+        Use a kernel's fused ``propagate_barrier`` when it has one (default True).
+    """
+
+    def __init__(
+        self,
+        *,
+        mu: float = 50.0,
+        k: float = 100.0,
+        p: float = 8.0,
+        prior_side: float | None = 3.0,
+        prior_box: Any = None,
+        region: ConstraintSet | None = None,
+        as_proposal: bool = False,
+        fused: bool = True,
+    ):
+        self.mu = check_nonnegative("mu", mu)
+        self.k = check_positive("k", k)
+        for name, val in (("as_proposal", as_proposal), ("fused", fused)):
+            if not isinstance(val, bool):
+                raise ParameterError(name, f"must be True or False, got {val!r}")
+        self.as_proposal = as_proposal
+        self.fused = fused
+        if as_proposal:
+            prior_side, prior_box = None, None  # a proposal for pi_n starts from pi_0
+        super().__init__(p=p, prior_side=prior_side, prior_box=prior_box, region=region)
+        self.name = "barrier_proposal" if as_proposal else "barrier"
+        self.params.update(mu=self.mu, k=self.k, as_proposal=as_proposal, fused=fused)
+
+    def constrain(self, kernel: Kernel, model: Model) -> BarrierKernel:
+        self.check_model(model)
+        if self.region is not None and not self.region.smooth:
+            raise ParameterError(
+                "region", f"the barrier needs a smooth set; {type(self.region).__name__} is not"
+            )
+        if not supports_extra_drift(kernel, model):
+            raise ParameterError(
+                "kernel",
+                f"the barrier adds a drift; kernel {getattr(kernel, 'name', kernel)!r} takes no "
+                "extra_drift (use kernel='euler_maruyama')",
+            )
+        cls = GuidedBarrierKernel if self.as_proposal else BarrierKernel
+        return cls(self, kernel, model)
+
+
+class BarrierKernel:
+    """K^_n by the barrier drift (constrained model; no log-weight)."""
+
+    def __init__(self, barrier: Barrier, kernel: Kernel, model: Model):
+        self.barrier = barrier
+        self.kernel = kernel
+        self.model = model
+        self.family: LikelihoodFamily | None = barrier.family(model)
+        fused = getattr(kernel, "propagate_barrier", None)
+        self._fused = fused if (barrier.fused and callable(fused)) else None
+
+    # -- the sets of a window --------------------------------------------------------------------
+    def window_set(self, window: Window) -> ConstraintSet | None:
+        """C_n of the window (None: no observation, the window is unconstrained)."""
+        if self.barrier.region is not None:
+            return self.barrier.region
+        if window.y_next is None:
+            return None
+        return self.family.at(window.y_next)
+
+    @staticmethod
+    def start_centre(lset: LikelihoodSet, x: np.ndarray, y_prev: np.ndarray | None) -> np.ndarray:
+        """c_{n-1} (d_o,): y_{n-1} on the components of C_n, H mean(x) where y_{n-1} is missing."""
+        if y_prev is not None:
+            c = np.asarray(y_prev, dtype=float)[lset.idx]
+            miss = np.isnan(c)
+            if not miss.any():
+                return c
+        hm = lset.H_o @ x.mean(axis=0)
+        return hm if y_prev is None else np.where(miss, hm, c)
+
+    def drift(self, cset: ConstraintSet, c_start: np.ndarray | None, t0: float, t1: float):
+        """The extra drift u(x, t) = -mu s s^T zeta_t grad J_t (an ExtraDrift)."""
+        b, m = self.barrier, self.model
+        moving = isinstance(cset, LikelihoodSet) and c_start is not None
+        span = t1 - t0
+
+        def u(x: np.ndarray, t: float) -> np.ndarray:
+            if moving:
+                s = (t - t0) / span
+                cs = cset.recentred(c_start + s * (cset.centre - c_start))
+            else:
+                cs = cset
+            J, g = cs.level_grad(x)
+            z = expit(b.k * (J - cs.bound))
+            return -b.mu * sst_times(m, m.diffusion(x, t), z[:, None] * g)
+
+        return u
+
+    def propagate_window(
+        self, x: np.ndarray, window: Window, rng: np.random.Generator
+    ) -> Propagation:
+        cset = self.window_set(window)
+        if cset is None or self.barrier.mu == 0:
+            out = self.kernel.propagate(x, window.t0, window.t1, rng)
+        else:
+            out = self.move(x, window, rng, cset)
+        return Propagation(out, None, {"inside": _inside(cset, out)})
+
+    def move(
+        self,
+        x: np.ndarray,
+        window: Window,
+        rng: np.random.Generator,
+        cset: ConstraintSet,
+        c_start: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """The barrier path from ``x`` over the window (``c_start`` overrides c_{n-1})."""
+        b = self.barrier
+        moving = isinstance(cset, LikelihoodSet) and b.region is None
+        if moving and c_start is None:
+            c_start = self.start_centre(cset, x, window.y_prev)
+        if moving and self._fused is not None and cset.w_diag is not None:
+            return self._fused(
+                x,
+                window.t0,
+                window.t1,
+                rng,
+                H=cset.H_o,
+                w=cset.w_diag,
+                c_start=c_start,
+                c_end=cset.centre,
+                mu=b.mu,
+                k=b.k,
+                p=cset.bound,
+            )
+        u = self.drift(cset, c_start if moving else None, window.t0, window.t1)
+        return self.kernel.propagate(x, window.t0, window.t1, rng, extra_drift=u)
+
+
+class GuidedBarrierKernel(BarrierKernel):
+    """The barrier as a proposal for the unconstrained model, with the Girsanov log-weight."""
+
+    def propagate_window(
+        self, x: np.ndarray, window: Window, rng: np.random.Generator
+    ) -> Propagation:
+        cset = self.window_set(window)
+        if cset is None or self.barrier.mu == 0:
+            out = self.kernel.propagate(x, window.t0, window.t1, rng)
+            return Propagation(out, None, {"inside": _inside(cset, out)})
+        out, logw = self.guided_path(x, window, rng, cset)
+        return Propagation(out, logw, {"inside": _inside(cset, out)})
+
+    def guided_path(
+        self, x: np.ndarray, window: Window, rng: np.random.Generator, cset: ConstraintSet
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """EM with the barrier drift u = s v, v = -mu s^T zeta grad J, and the Girsanov weight.
+
+        Returns the end points (N, d_x) and log dP/dQ of each path (N,).
+        """
+        b, m = self.barrier, self.model
+        moving = isinstance(cset, LikelihoodSet) and b.region is None
+        c_start = self.start_centre(cset, x, window.y_prev) if moving else None
+        t0, t1 = window.t0, window.t1
+        J = m.n_steps(t0, t1)
+        dt = (t1 - t0) / J
+        sq = np.sqrt(dt)
+        out = np.array(x, dtype=np.float64, order="C", copy=True)
+        logw = np.zeros(out.shape[0])
+        z = np.empty((out.shape[0], m.d_w))
+        from cpfw_plugins.schemes.euler_maruyama import apply_diffusion
+
+        for j in range(J):
+            t = t0 + j * dt
+            if moving:
+                cs = cset.recentred(c_start + (j / J) * (cset.centre - c_start))
+            else:
+                cs = cset
+            lev, g = cs.level_grad(out)
+            zeta = expit(b.k * (lev - cs.bound))
+            s = m.diffusion(out, t)
+            v = -b.mu * st_times(m, s, zeta[:, None] * g)  # (N, d_w)
+            rng.standard_normal(out=z)
+            logw -= sq * np.einsum("ij,ij->i", v, z) + 0.5 * dt * np.einsum("ij,ij->i", v, v)
+            out += dt * (m.drift(out, t) + apply_diffusion(m, s, v)) + sq * apply_diffusion(m, s, z)
+        return out, logw
+
+
+def _inside(cset: ConstraintSet | None, x: np.ndarray) -> float:
+    """Fraction of the particles in C_n at t_n (NaN when the window has no constraint)."""
+    if cset is None:
+        return float("nan")
+    return float(np.mean(cset.contains(x)))
+
+
+@hookimpl
+def cpfw_constraints():
+    return [
+        PluginSpec(
+            "barrier",
+            Barrier,
+            "Moving-centre softplus barrier drift (approximate K^_n; as_proposal=True: Girsanov-"
+            "weighted proposal for pi_n)",
+        )
+    ]
