@@ -1,0 +1,176 @@
+"""One cell of an experiment: (filter, model sweep point, filter sweep point, run).
+
+:func:`run_cell` is a pure function of the spec and the cell key, so every executor gives the same
+numbers (DESIGN.md sections 3 and 5):
+
+- the data of a (model sweep point, run) come from ``keyed_seed_sequence(seed, "data", *model_point,
+  run)``, spawned into a model stream (H, observed indices, spin-up) and a simulation stream (truth
+  and noise); every filter of that run rebuilds the same data from it;
+- filter ``label`` draws from ``keyed_seed_sequence(seed, "filter", *model_point, *filter_point, run,
+  label)``, so adding a filter, reordering filters or changing the executor changes no other number.
+
+A cell that raises returns a Dataset with ``failed = 1`` and the traceback text in ``error``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import time
+import traceback
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from ..rng import keyed_seed_sequence
+from .spec import Spec
+
+__all__ = ["CellKey", "run_cell", "data_streams", "filter_stream", "ensure_plugins"]
+
+
+@dataclass(frozen=True, order=True)
+class CellKey:
+    """Where a cell sits: filter label, model sweep point, the filter's own sweep point, run."""
+
+    label: str
+    model_point: tuple[int, ...]
+    filter_point: tuple[int, ...]
+    run: int
+
+    def name(self, spec: Spec) -> str:
+        """A file-name stem, e.g. ``CPF__run0003__d_x-2``."""
+        parts = [self.label, f"run{self.run:04d}"]
+        dims = spec.model_dims + spec.filter_dims(self.label)
+        idx = self.model_point + self.filter_point
+        parts += [f"{d}-{i}" for d, i in zip(dims, idx, strict=True)]
+        return "__".join(parts)
+
+
+def data_streams(seed: int, model_point: tuple[int, ...], run: int):
+    """(model SeedSequence, simulation SeedSequence) of a (model sweep point, run)."""
+    model_ss, sim_ss = keyed_seed_sequence(seed, "data", *model_point, run).spawn(2)
+    return model_ss, sim_ss
+
+
+def filter_stream(seed: int, key: CellKey) -> np.random.Generator:
+    """The filter's own Generator, keyed by (model point, filter point, run, label)."""
+    ss = keyed_seed_sequence(
+        seed, "filter", *key.model_point, *key.filter_point, key.run, key.label
+    )
+    return np.random.default_rng(ss)
+
+
+_IMPORTED: set[str] = set()
+
+
+def ensure_plugins(modules: list[str]) -> None:
+    """Import and register the spec's ``plugins`` modules once per process."""
+    from ..registry import get_registry
+
+    for name in modules:
+        if name in _IMPORTED:
+            continue
+        mod = importlib.import_module(name)
+        get_registry().register(mod, name=f"spec plugin {name}")
+        _IMPORTED.add(name)
+
+
+_SPECS: dict[str, Spec] = {}
+
+
+def _spec(spec_json: str) -> Spec:
+    s = _SPECS.get(spec_json)
+    if s is None:
+        s = _SPECS[spec_json] = Spec.from_dict(json.loads(spec_json))
+    return s
+
+
+def make_data(spec: Spec, model_point: tuple[int, ...], run: int):
+    """(model, data Dataset) of a (model sweep point, run)."""
+    import cpfw
+
+    model_ss, sim_ss = data_streams(spec.seed, model_point, run)
+    name, params = spec.model_params(model_point)
+    model = cpfw.make_model(name, rng=np.random.default_rng(model_ss), **params)
+    data = cpfw.simulate(model, rng=np.random.default_rng(sim_ss))
+    return model, data
+
+
+def make_filter_for(spec: Spec, key: CellKey, model) -> Any:
+    """The filter of cell ``key`` on ``model``: constraint built first, then the filter."""
+    import cpfw
+
+    cfg = spec.filter_params(key.label, key.filter_point)
+    params = {
+        k: v for k, v in cfg.items() if k not in ("filter", "constraint", "constraint_params")
+    }
+    if "constraint" in cfg:
+        params["constraint"] = cpfw.make_constraint(
+            cfg["constraint"], **cfg.get("constraint_params", {})
+        )
+    return cpfw.make_filter(cfg["filter"], model, rng=filter_stream(spec.seed, key), **params)
+
+
+def run_cell(spec_json: str, key: CellKey) -> xr.Dataset:
+    """Compute one cell; never raises for an error of the filter (it is recorded instead).
+
+    Returns a Dataset with scalars ``nmse``, ``runtime``, ``failed``, ``n_collapsed``, ``error``
+    (traceback text, "" when the cell succeeded), per-time ``rmse`` and ``ess`` (NaN for
+    non-particle filters), and with ``keep`` = "estimates"/"particles" the ``mean``, ``var`` and
+    ``truth`` (time, state), plus ``particles``/``log_weights`` and ``truth_kept`` at the kept times.
+    """
+    from ..metrics import nmse, rmse
+
+    spec = _spec(spec_json)
+    ensure_plugins(spec.plugins)
+    keep = spec.output["keep"]
+    t_start = time.perf_counter()
+    try:
+        model, data = make_data(spec, key.model_point, key.run)
+        times = model.times[1:]
+        t0 = time.perf_counter()
+        filt = make_filter_for(spec, key, model)
+        kp = spec.output.get("particle_times") if keep == "particles" else None
+        out = (
+            filt.batch_filter(data["y"], keep_particles=kp) if kp else filt.batch_filter(data["y"])
+        )
+        runtime = time.perf_counter() - t0
+        truth = data["truth"].sel(time=out["time"], method="nearest", tolerance=1e-9)
+        ds = xr.Dataset(coords={"time": times})
+        ds["nmse"] = nmse(out["mean"], data["truth"])
+        ds["rmse"] = ("time", rmse(out["mean"], data["truth"]))
+        ess = out["ess"].values if "ess" in out else np.full(times.size, np.nan)
+        ds["ess"] = ("time", np.asarray(ess, dtype=float))
+        ds["runtime"] = runtime
+        ds["failed"] = np.int8(0)
+        ds["n_collapsed"] = int(out["failed"].sum()) if "failed" in out else 0
+        ds["error"] = ""
+        if keep in ("estimates", "particles"):
+            ds = ds.assign_coords(state=np.arange(model.d_x))
+            ds["mean"] = (("time", "state"), out["mean"].values)
+            ds["var"] = (("time", "state"), out["var"].values)
+            ds["truth"] = (("time", "state"), truth.values)
+        if kp:
+            ds = ds.assign_coords(kept_time=out["kept_time"].values)
+            ds["particles"] = (("kept_time", "particle", "state"), out["particles"].values)
+            ds["log_weights"] = (("kept_time", "particle"), out["log_weights"].values)
+            tk = data["truth"].sel(time=out["kept_time"], method="nearest", tolerance=1e-9)
+            ds["truth_kept"] = (("kept_time", "state"), tk.values)
+    except Exception:
+        ds = xr.Dataset()
+        ds["nmse"] = np.nan
+        ds["runtime"] = time.perf_counter() - t_start
+        ds["failed"] = np.int8(1)
+        ds["n_collapsed"] = 0
+        ds["error"] = traceback.format_exc()
+    ds.attrs.update(
+        cell=key.name(spec),
+        label=key.label,
+        run=key.run,
+        model_point=json.dumps(list(key.model_point)),
+        filter_point=json.dumps(list(key.filter_point)),
+        spec_hash=spec.hash,
+    )
+    return ds

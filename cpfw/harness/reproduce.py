@@ -1,0 +1,122 @@
+"""Reproductions of published experiments from the specs shipped in ``cpfw/harness/specs``.
+
+``erdogan2026``: the CPF paper's Fig. 1 (NMSE against d_x = 50..400, N = 100, 30 runs, M = 100;
+bootstrap PF, APF, barrier CPF) and Fig. 2 (one run at d_x = 400, weighted-KDE marginal posteriors
+of X_1, X_10, X_50, X_60 at t_75; the paper's names are 1-based, so these are state indices 0, 9,
+49, 59). ``quick=True`` runs the ``*_quick.toml`` variants (d_x = 20..80, 4 runs; Fig. 2 at
+d_x = 80), about a minute on a laptop.
+
+Output layout (``out``)::
+
+    out/fig1/            the Fig. 1 experiment directory (spec.json, cells/, results.nc)
+    out/fig2/            the Fig. 2 experiment directory (cells keep the particles at t_75)
+    out/fig1_nmse.png    NMSE against d_x, mean and +-1 std band per filter
+    out/fig1_rmse.png    RMSE against time at the largest d_x
+    out/fig2_posteriors.png
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import xarray as xr
+
+from ..errors import ParameterError
+
+__all__ = ["EXPERIMENTS", "spec_path", "reproduce", "plot_dir"]
+
+EXPERIMENTS = {"erdogan2026": ("erdogan2026_fig1", "erdogan2026_fig2")}
+
+
+def spec_path(name: str) -> Path:
+    """Path of a shipped spec, e.g. ``spec_path("erdogan2026_fig1_quick")``."""
+    p = resources.files("cpfw.harness") / "specs" / f"{name}.toml"
+    if not p.is_file():
+        raise ParameterError("name", f"no shipped spec {name!r}")
+    return Path(str(p))
+
+
+def plot_dir(out: str | Path, prefix: str = "") -> list[Path]:
+    """Draw what an experiment directory's spec asks for (``[plot]``) and return the PNG paths.
+
+    NMSE against ``plot.nmse_vs`` (default: the only sweep dim), RMSE against time (other sweep
+    dims at their last value, or ``plot.rmse_at``), and with kept particles the KDE panel of
+    ``plot.kde`` (default: run 0, the first kept time, the first four components).
+    """
+    from .. import plot
+    from .store import kept_particles, load, read_dir_spec
+
+    out = Path(out)
+    spec = read_dir_spec(out)
+    res = load(out)
+    paths: list[Path] = []
+    dims = spec.dims
+    pre = f"{prefix}_" if prefix else ""
+    title = spec.title or None
+    dim = spec.plot.get("nmse_vs") or (dims[0] if len(dims) == 1 else None)
+    if dim is not None:
+        others = {d: res[d].values[-1] for d in dims if d != dim}
+        p = out.parent / f"{pre}nmse.png" if prefix else out / "nmse.png"
+        plot.nmse_vs(res, dim, path=p, title=title, **others)
+        paths.append(p)
+    if res.sizes["time"] > 0:
+        at = dict(spec.plot.get("rmse_at", {}))
+        for d in dims:
+            at.setdefault(d, res[d].values[-1])
+        p = out.parent / f"{pre}rmse.png" if prefix else out / "rmse.png"
+        plot.rmse_vs_time(res, path=p, **at)
+        paths.append(p)
+    if spec.output.get("keep") == "particles":
+        kde = dict(spec.plot.get("kde", {}))
+        base = int(kde.get("component_base", 1))
+        comps = kde.get("components")
+        point = dict(kde.get("point", {}))
+        for d in dims:
+            point.setdefault(d, spec.sweeps[d].values[-1])
+        kept = kept_particles(out, run=int(kde.get("run", 0)), **point)
+        if comps is None:
+            comps = list(range(base, base + min(4, kept.sizes["state"])))
+        n = kde.get("n", spec.output["particle_times"][0])
+        time = float(res["time"].values[int(n) - 1])
+        p = out.parent / f"{pre}posteriors.png" if prefix else out / "posteriors.png"
+        plot.posterior_kde(
+            kept,
+            [int(c) - base for c in comps],
+            time=time,
+            label_base=base,
+            path=p,
+            title=(title + f"\n(t_{n} = {time:g})") if title else None,
+        )
+        paths.append(p)
+    return paths
+
+
+def reproduce(
+    name: str = "erdogan2026",
+    *,
+    quick: bool = False,
+    out: str | Path | None = None,
+    executor: Any = "processes",
+    **kwargs: Any,
+) -> dict[str, Any]:
+    """Run a shipped experiment and draw its figures.
+
+    Returns ``{"fig1": Dataset, "fig2": Dataset, "pngs": [paths], "out": Path}``.
+    """
+    from . import compare
+
+    if name not in EXPERIMENTS:
+        raise ParameterError(
+            "name", f"unknown experiment {name!r}; known: {', '.join(EXPERIMENTS)}"
+        )
+    out = Path(out or (f"{name}-quick" if quick else name))
+    results: dict[str, Any] = {"out": out, "pngs": []}
+    for stem in EXPERIMENTS[name]:
+        tag = stem.rsplit("_", 1)[1]  # fig1 / fig2
+        spec = spec_path(stem + ("_quick" if quick else ""))
+        ds: xr.Dataset = compare(spec, out=out / tag, executor=executor, **kwargs)
+        results[tag] = ds
+        results["pngs"] += plot_dir(out / tag, prefix=tag)
+    return results
