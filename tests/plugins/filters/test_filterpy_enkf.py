@@ -1,0 +1,102 @@
+"""``filterpy_enkf`` (filterpy's EnsembleKalmanFilter behind the cpfw API) against ``enkf`` and the
+Kalman filter on the linear model."""
+
+from __future__ import annotations
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+import cpfw
+
+N_MC = 1000
+
+
+def linear_model(n_obs=20):
+    return cpfw.make_model(
+        "linear_gaussian",
+        n_obs=n_obs,
+        H=[[1.0, 0.0], [0.3, 1.0]],
+        R=[[0.1, 0.02], [0.02, 0.2]],
+        P0=np.eye(2),
+        rng=0,
+    )
+
+
+def kalman(model, z):
+    kf = KalmanFilter(dim_x=model.d_x, dim_z=model.d_y)
+    kf.x, kf.P = model.m0.copy(), model.P0.copy()
+    xs, Ps = [], []
+    for n, zn in enumerate(z):
+        kf.F, kf.Q = model.transition(model.times[n], model.times[n + 1])
+        kf.predict()
+        o = ~np.isnan(zn)
+        if o.any():
+            kf.update(zn[o], R=model.R[np.ix_(o, o)], H=model.H[o])
+        xs.append(kf.x.copy())
+        Ps.append(kf.P.copy())
+    return np.array(xs), np.array(Ps)
+
+
+def run(f, z):
+    """Means and member sample covariances after each update (filterpy's own P is a formula)."""
+    xs, Ps = [], []
+    for zn in z:
+        f.predict(zn)
+        f.update(zn)
+        xs.append(f.ensemble.mean(axis=0))
+        Ps.append(np.cov(f.ensemble, rowvar=False))
+    return np.array(xs), np.array(Ps)
+
+
+def test_filterpy_enkf_and_enkf_agree_in_distribution():
+    """Both within Monte Carlo error of the Kalman filter (standard errors sqrt(2 P / N), see
+    test_enkf.py), and their difference within that of two independent runs (sqrt(4 P / N))."""
+    m = linear_model()
+    z = cpfw.simulate(m, rng=1)["y"].values[1:].copy()
+    z[::4, 1] = np.nan  # missing components go through both
+    xk, Pk = kalman(m, z)
+    D = np.diagonal(Pk, axis1=1, axis2=2)
+    se_x = np.sqrt(2 * D / N_MC)
+    se_P = np.sqrt(2 * (D[:, :, None] * D[:, None, :] + Pk**2) / N_MC)
+    xa, Pa = run(cpfw.make_filter("filterpy_enkf", m, N=N_MC, rng=2), z)
+    xb, Pb = run(cpfw.make_filter("enkf", m, N=N_MC, rng=3), z)
+    for x, P in ((xa, Pa), (xb, Pb)):
+        e, v = (x - xk) / se_x, (P - Pk) / se_P
+        assert np.sqrt(np.mean(e**2)) < 2.0 and np.abs(e).max() < 4.5
+        assert np.sqrt(np.mean(v**2)) < 2.0 and np.abs(v).max() < 4.5
+    e = (xa - xb) / (np.sqrt(2) * se_x)
+    v = (Pa - Pb) / (np.sqrt(2) * se_P)
+    assert np.sqrt(np.mean(e**2)) < 2.0 and np.abs(e).max() < 4.5
+    assert np.sqrt(np.mean(v**2)) < 2.0 and np.abs(v).max() < 4.5
+
+
+def test_adapter_is_reproducible_and_leaves_the_global_rng_alone():
+    m = linear_model(n_obs=5)
+    data = cpfw.simulate(m, rng=1)
+    state = np.random.get_state()[1].copy()  # noqa: NPY002 - the legacy global state filterpy uses
+    a = cpfw.make_filter("filterpy_enkf", m, N=30, rng=4).batch_filter(data["y"])
+    assert np.array_equal(np.random.get_state()[1], state)  # noqa: NPY002
+    b = cpfw.make_filter("filterpy_enkf", m, N=30, rng=4).batch_filter(data["y"])
+    np.testing.assert_array_equal(a["mean"].values, b["mean"].values)
+    c = cpfw.make_filter("filterpy_enkf", m, N=30, rng=5).batch_filter(data["y"])
+    assert not np.array_equal(a["mean"].values, c["mean"].values)
+    assert np.all(np.isfinite(a["log_likelihood"].values))
+    assert a.attrs["title"] == "filterpy_enkf on linear_gaussian"
+
+
+def test_adapter_exposes_filterpy_attributes():
+    m = linear_model(n_obs=3)
+    z = cpfw.simulate(m, rng=1)["y"].values[1:]
+    f = cpfw.make_filter("filterpy_enkf", m, N=50, rng=6)
+    assert f.ensemble.shape == (50, 2)
+    f.predict(z[0])
+    np.testing.assert_allclose(f.x_prior, f.ensemble.mean(axis=0))
+    np.testing.assert_allclose(f.P_prior, np.cov(f.ensemble, rowvar=False))
+    innov = z[0] - f.ensemble.mean(axis=0) @ m.H.T
+    f.update(z[0])
+    np.testing.assert_allclose(f.x_post, f.ensemble.mean(axis=0))
+    K, S = f.kf.K, f.kf.S
+    np.testing.assert_allclose(f.P_post, f.P_prior - K @ S @ K.T)  # filterpy's formula
+    np.testing.assert_allclose(S, m.H @ f.P_prior @ m.H.T + m.R)
+    ll = -0.5 * (innov @ np.linalg.solve(S, innov) + np.log(np.linalg.det(2 * np.pi * S)))
+    assert abs(f.log_likelihood - ll) < 1e-10
