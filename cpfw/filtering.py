@@ -87,15 +87,26 @@ class FilterBase:
         return float(self.model.times[self.n])
 
     def _check_z(self, z, name: str = "z") -> np.ndarray | None:
-        """``z`` as (d_y,) floats, or None when it is None or entirely NaN (no observation)."""
+        """``z`` as (d_y,) floats, or None when it is None or entirely NaN (no observation).
+
+        NaN entries are missing components; +-inf is refused.
+        """
         if z is None:
             return None
-        z = np.asarray(z, dtype=float)
+        try:
+            z = np.asarray(z, dtype=float)
+        except (TypeError, ValueError):
+            raise ParameterError(name, f"expected a ({self.model.d_y},) float array") from None
         if z.ndim == 0 and self.model.d_y == 1:
             z = z.reshape(1)
         if z.shape != (self.model.d_y,):
             raise ParameterError(name, f"expected shape ({self.model.d_y},), got {z.shape}")
-        return None if np.all(np.isnan(z)) else z
+        missing = np.isnan(z)
+        if missing.all():
+            return None
+        if np.isinf(z).any():
+            raise ParameterError(name, "entries must be finite numbers (NaN marks a missing one)")
+        return z
 
     def _next_window(self) -> tuple[float, float]:
         if self.n >= self.model.times.size - 1:
@@ -121,6 +132,14 @@ class FilterBase:
         """Arrays kept at chosen times (particle filters: ``particles``, ``log_weights``)."""
         return {}
 
+    def _summary(self) -> dict[str, Any]:
+        """Whole-run figures for the Dataset's attributes (after the last step).
+
+        ``log_likelihood_total``: the running total of the increments; particle filters add
+        ``n_failed``, the number of steps whose weights collapsed.
+        """
+        return {"log_likelihood_total": float(self.log_likelihood_total)}
+
     def batch_filter(self, zs: Any, keep_particles: Iterable[int] | None = None) -> xr.Dataset:
         """Filter y_1..y_M and return the results Dataset (DESIGN.md section 4).
 
@@ -128,7 +147,7 @@ class FilterBase:
         ----------
         zs : DataArray (time, obs) or array (M, d_y)
             The observations; a row of NaN is a time without observation.
-        keep_particles : iterable of int, optional
+        keep_particles : iterable of int (or one int), optional
             Observation indices n in 1..M at which to keep ``particles`` (N, d_x) and
             ``log_weights`` (N,), after the update and before resampling.
 
@@ -136,16 +155,15 @@ class FilterBase:
         -------
         xarray.Dataset
             ``mean``, ``var`` (time, state); ``log_likelihood`` (increment), and whatever else the
-            filter records per step (``ess``, ``resampled``, ``failed``, constraint diagnostics).
+            filter records per step (``ess``, ``resampled``, ``failed``, constraint diagnostics;
+            NaN at a step that does not report one). With ``keep_particles``: ``particles``
+            (kept_time, particle, state) and ``log_weights`` (kept_time, particle). Attributes:
+            CF ones, ``config`` (JSON), ``log_likelihood_total`` (sum of the increments) and, for
+            particle filters, ``n_failed`` (steps whose weights collapsed).
         """
         z = observations_array(self.model, zs)
         M = z.shape[0]
-        keep = set()
-        if keep_particles is not None:
-            keep = {int(k) for k in keep_particles}
-            bad = sorted(k for k in keep if not 1 <= k <= M)
-            if bad:
-                raise ParameterError("keep_particles", f"indices must lie in 1..{M}, got {bad}")
+        keep = _keep_indices(keep_particles, M)
         if self.n != 0:
             raise RuntimeError("batch_filter runs from t_0: make a new filter")
         records: dict[str, list] = {}
@@ -158,12 +176,18 @@ class FilterBase:
             rec = self._record()
             rec["log_likelihood"] = self.log_likelihood
             for key, val in rec.items():
-                records.setdefault(key, []).append(val)
+                # a figure first seen at step n (e.g. a diagnostic) is NaN before it
+                records.setdefault(key, [np.nan] * n).append(val)
+            for vals in records.values():
+                if len(vals) == n:  # and NaN at a step that does not report it
+                    vals.append(np.nan)
             if self.n in keep:
                 kept_n.append(self.n)
                 for key, val in self._kept().items():
                     kept.setdefault(key, []).append(np.array(val, copy=True))
-        return self._dataset(records, kept, kept_n)
+        ds = self._dataset(records, kept, kept_n)
+        ds.attrs.update(self._summary())
+        return ds
 
     def _dataset(self, records: dict, kept: dict, kept_n: list[int]) -> xr.Dataset:
         m = self.model
@@ -191,6 +215,24 @@ class FilterBase:
         ds["time"].attrs.update(long_name="time", units="model time units")
         _describe(ds)
         return ds
+
+
+def _keep_indices(keep_particles: Iterable[int] | int | None, M: int) -> set[int]:
+    """``keep_particles`` as a set of observation indices in 1..M."""
+    if keep_particles is None:
+        return set()
+    if isinstance(keep_particles, int | np.integer):
+        keep_particles = [keep_particles]
+    try:
+        keep = {int(k) for k in keep_particles}
+    except (TypeError, ValueError):
+        raise ParameterError(
+            "keep_particles", f"expected an iterable of observation indices, got {keep_particles!r}"
+        ) from None
+    bad = sorted(k for k in keep if not 1 <= k <= M)
+    if bad:
+        raise ParameterError("keep_particles", f"indices must lie in 1..{M}, got {bad}")
+    return keep
 
 
 _LONG_NAMES = {

@@ -4,7 +4,17 @@
 log-weights (N,), the weighted estimates, ESS-triggered resampling, the log marginal likelihood
 estimate, weight collapse as a recorded state, and the ``constraint=`` plumbing. The bootstrap PF
 (plugin ``bootstrap``) is this class as it is; the constrained PF is the same class with a
-constraint, which turns the kernel into K^_n and may replace the prior by pi^_0.
+constraint, which turns the kernel into K^_n and may replace the prior by pi^_0. The auxiliary PF
+(plugin ``auxiliary``) subclasses it and reuses its moves, weighting and bookkeeping.
+
+One observation cycle of the bootstrap PF (DESIGN.md section 1), with w_{n-1} the normalised weights:
+
+    predict:  x_n^i ~ K_n(x_{n-1}^i, .)           (or K^_n with a constraint; Window carries y_{n-1}, y_n)
+    update:   log w_n^i = log w_{n-1}^i + log g_n(x_n^i) [+ proposal / truncation terms] - log Z_n
+              log Z_n   = log sum_i w_{n-1}^i g_n(x_n^i)     (the log-likelihood increment)
+              estimate  = sum_i w_n^i x_n^i                  (weighted mean before resampling)
+              resample when ESS / N < ess_threshold, ESS = 1 / sum_i (w_n^i)^2; with ess_threshold = 1
+              every step with an observation is resampled (the seed paper's Algorithm 1).
 """
 
 from __future__ import annotations
@@ -12,7 +22,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.special import logsumexp
 
 from .errors import ParameterError
 from .filtering import FilterBase
@@ -21,14 +30,22 @@ from .registry import get_registry
 from .rng import RngLike
 from .validation import check_int, check_unit_interval
 
-__all__ = ["ParticleFilter", "weighted_mean_var", "weighted_cov"]
+__all__ = [
+    "ParticleFilter",
+    "weighted_mean_var",
+    "weighted_cov",
+    "log_normalise",
+    "resolve_resampler",
+    "resolve_constraint",
+]
 
 
 def weighted_mean_var(x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Weighted mean (d_x,) and per-component variance (d_x,) of particles x (N, d_x), weights w (N,)."""
     mean = w @ x
-    var = w @ (x * x) - mean * mean
-    return mean, np.maximum(var, 0.0)
+    d = x - mean
+    d *= d
+    return mean, w @ d
 
 
 def weighted_cov(x: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -37,7 +54,18 @@ def weighted_cov(x: np.ndarray, w: np.ndarray) -> np.ndarray:
     return (d * w[:, None]).T @ d
 
 
+def log_normalise(logw: np.ndarray) -> tuple[np.ndarray, float]:
+    """(logw - log sum exp(logw), log sum exp(logw)) for a (N,) array with a finite maximum.
+
+    The maximum is subtracted before exponentiating (DESIGN.md section 1: weights in log space).
+    """
+    m = float(logw.max())
+    total = m + float(np.log(np.exp(logw - m).sum()))
+    return logw - total, total
+
+
 def resolve_resampler(resampler: str | Resampler) -> Resampler:
+    """A resampler plugin by name, or a callable ``(weights, rng) -> ancestors`` as given."""
     if isinstance(resampler, str):
         return get_registry().make("resamplers", resampler)
     if not callable(resampler):
@@ -48,6 +76,7 @@ def resolve_resampler(resampler: str | Resampler) -> Resampler:
 
 
 def resolve_constraint(constraint: str | Constraint | None) -> Constraint | None:
+    """None, a constraint plugin built by name with its defaults, or a Constraint as given."""
     if constraint is None:
         return None
     if isinstance(constraint, str):
@@ -73,11 +102,34 @@ class ParticleFilter(FilterBase):
         None: the model's default scheme.
     constraint : None, str or Constraint
         Restrict the dynamics to sets C_n (the constrained PF); a name is built with defaults.
+        ``constraint.constrain(kernel, model)`` gives the ConstrainedKernel used for every move,
+        ``constraint.sample_prior`` may replace pi_0 by pi^_0, and ``constraint.log_weight_mask``
+        (likelihood truncation) and a Propagation's ``log_weight`` are added to log g_n.
     resampler : str or callable
         A resampler plugin name ("multinomial", "systematic", "stratified", "residual") or a
         callable ``(weights, rng) -> ancestors``.
     ess_threshold : float in (0, 1]
-        Resample when ESS / N < ess_threshold (1.0 resamples every step).
+        Resample when ESS / N < ess_threshold; 1.0 resamples at every step that has an
+        observation (0.7 is the authors' choice).
+
+    Attributes
+    ----------
+    particles : ndarray (N, d_x)
+    log_weights, weights : ndarray (N,)
+        Normalised log-weights and weights.
+    ess : float
+        1 / sum w^2 after the last update, before resampling (0 at a weight collapse).
+    x, var, P : the current weighted mean (d_x,), variance (d_x,) and covariance (d_x, d_x);
+        ``x_prior``/``P_prior`` after predict, ``x_post``/``P_post`` after update.
+    log_likelihood, log_likelihood_total : float
+        This step's increment log Z_n of the log marginal likelihood estimate, and the running sum
+        (-inf from a weight collapse on).
+    resampled, failed : bool
+        Whether the last update resampled, and whether its weights collapsed.
+    n_failed : int
+        Number of steps whose weights collapsed.
+    diagnostics : dict[str, float]
+        The constrained kernel's figures for the last window (recorded per step).
     """
 
     name = "bootstrap"
@@ -107,8 +159,15 @@ class ParticleFilter(FilterBase):
             prior = self.constraint.sample_prior(model, self.N, self.rng)
         if prior is None:
             prior = model.sample_prior(self.N, self.rng)
-        self.particles = np.ascontiguousarray(prior, dtype=np.float64)
-        self.log_weights = np.full(self.N, -np.log(self.N))
+        prior = np.ascontiguousarray(prior, dtype=np.float64)
+        if prior.shape != (self.N, model.d_x):
+            raise ParameterError(
+                "constraint" if self.constraint is not None else "model",
+                f"the prior sample has shape {prior.shape}, expected ({self.N}, {model.d_x})",
+            )
+        self.particles = prior
+        self._uniform_logw = np.full(self.N, -np.log(self.N))
+        self._set_log_weights(self._uniform_logw)
         self.ess = float(self.N)
         self.resampled = False
         self.failed = False
@@ -117,107 +176,187 @@ class ParticleFilter(FilterBase):
         self._proposal_logw: np.ndarray | None = None
         self._set_estimate(prior=True, post=True)
 
-    # -- estimates -------------------------------------------------------------------------------
+    # -- weights and estimates -------------------------------------------------------------------
+    def _set_log_weights(self, logw: np.ndarray) -> None:
+        """Store normalised log-weights and their exponentials (computed once per change)."""
+        self.log_weights = logw
+        self._w = np.exp(logw)
+
     @property
     def weights(self) -> np.ndarray:
         """Normalised weights (N,)."""
-        return np.exp(self.log_weights)
+        return self._w
 
-    def _set_estimate(self, prior: bool = False, post: bool = False) -> None:
-        w = self.weights
-        mean, var = weighted_mean_var(self.particles, w)
-        self.x, self.var = mean, var
-        self._P_src = (self.particles, w)
+    def _set_estimate(
+        self, prior: bool = False, post: bool = False, w: np.ndarray | None = None
+    ) -> None:
+        """x = sum_i w_i x_i of the current particles (``w``: other normalised weights).
+
+        The variance and covariance are computed on first use from the stored (particles, w).
+        """
+        w = self._w if w is None else w
+        x = self.particles
+        mean = w @ x
+        if not np.all(np.isfinite(mean)):  # 0 * NaN: leave out the particles of weight 0
+            keep = w > 0
+            x, w = x[keep], w[keep]
+            mean = w @ x
+        self.x = mean
+        self._src = (x, w, mean)
+        self._var: np.ndarray | None = None
         if prior:
-            self.x_prior, self._P_prior_src = mean, self._P_src
+            self.x_prior, self._prior_src = self.x, self._src
         if post:
-            self.x_post, self._P_post_src = mean, self._P_src
+            self.x_post, self._post_src = self.x, self._src
+
+    @property
+    def var(self) -> np.ndarray:
+        """Weighted per-component variance (d_x,) of the current particles."""
+        if self._var is None:
+            x, w, mean = self._src
+            d = x - mean
+            d *= d
+            self._var = w @ d
+        return self._var
+
+    @var.setter
+    def var(self, value: np.ndarray) -> None:
+        self._var = np.asarray(value, dtype=float)
 
     @property
     def P(self) -> np.ndarray:
         """Weighted covariance (d_x, d_x) of the current particles (computed on demand)."""
-        return weighted_cov(*self._P_src)
+        return weighted_cov(*self._src[:2])
 
     @property
     def P_prior(self) -> np.ndarray:
-        return weighted_cov(*self._P_prior_src)
+        """Weighted covariance (d_x, d_x) after the last predict."""
+        return weighted_cov(*self._prior_src[:2])
 
     @property
     def P_post(self) -> np.ndarray:
-        return weighted_cov(*self._P_post_src)
+        """Weighted covariance (d_x, d_x) after the last update (before resampling)."""
+        return weighted_cov(*self._post_src[:2])
 
-    # -- the steps -----------------------------------------------------------------------------
-    def _propagate(self, z_next: np.ndarray | None) -> None:
-        """Move the particles to t_{n+1} through K (or K^ with a constraint)."""
+    # -- moves -----------------------------------------------------------------------------------
+    def _move(self, x: np.ndarray, z_next: np.ndarray | None) -> None:
+        """Move ``x`` (N, d_x) from t_n to t_{n+1} through K (or K^ with a constraint).
+
+        Sets ``particles``, ``_proposal_logw`` (a Propagation's log-weight, or None) and
+        ``diagnostics``.
+        """
         t0, t1 = self._next_window()
         self._proposal_logw = None
         self.diagnostics = {}
         if self.ckernel is not None:
             window = Window(self.n + 1, t0, t1, self._z_prev, z_next)
-            out = self.ckernel.propagate_window(self.particles, window, self.rng)
-            self.particles = out.x
+            out = self.ckernel.propagate_window(x, window, self.rng)
+            self.particles = np.ascontiguousarray(out.x, dtype=np.float64)
             self._proposal_logw = out.log_weight
             self.diagnostics = dict(out.diagnostics)
         else:
-            self.particles = self.kernel.propagate(self.particles, t0, t1, self.rng)
+            self.particles = self.kernel.propagate(x, t0, t1, self.rng)
+
+    def _propagate(self, z_next: np.ndarray | None) -> None:
+        """Move the current particles to t_{n+1}."""
+        self._move(self.particles, z_next)
 
     def predict(self, z_next: np.ndarray | None = None) -> None:
-        """Propagate to t_{n+1}; a constrained kernel reads ``z_next`` (y_{n+1})."""
+        """Propagate to t_{n+1}; a constrained kernel reads ``z_next`` (y_{n+1}, None: none)."""
         z_next = self._check_z(z_next, "z_next")
+        self._next_window()
         self._propagate(z_next)
         self.n += 1
         self._set_estimate(prior=True)
 
-    def _log_increment(self, z: np.ndarray) -> np.ndarray:
-        """log g_n(x^i) plus any proposal or truncation term; (N,)."""
-        inc = self.model.loglik(z, self.particles)
+    # -- weighting -------------------------------------------------------------------------------
+    def _log_increment(self, z: np.ndarray | None) -> np.ndarray | None:
+        """log g_n(x^i) plus any proposal or truncation term, (N,); None when there is nothing."""
+        inc = None if z is None else self.model.loglik(z, self.particles)
         if self._proposal_logw is not None:
-            inc = inc + self._proposal_logw
-        if self.constraint is not None:
+            p = np.asarray(self._proposal_logw, dtype=float)
+            inc = p if inc is None else inc + p
+        if z is not None and self.constraint is not None:
             mask = self.constraint.log_weight_mask(z, self.particles, self.model)
             if mask is not None:
                 inc = inc + mask
         return inc
 
-    def update(self, z: np.ndarray | None) -> None:
-        """Weight by g_n(z | x), estimate (weighted mean before resampling), resample when due."""
-        z = self._check_z(z)
-        self.resampled = False
-        self.failed = False
-        if z is None:
-            self.log_likelihood = 0.0
-        else:
-            self._reweight(self._log_increment(z))
-        self._z_prev = z
-        self.ess = float(1.0 / np.sum(self.weights**2))
-        last_x, last_var = self.x_post, self.var
-        self._set_estimate(post=True)
-        if not np.all(np.isfinite(self.x)):  # keep the last finite estimate
-            self.x = self.x_post = last_x
-            self.var = last_var
-        if self.ess < self.ess_threshold * self.N:
-            self._resample()
+    def _reweight(self, inc: np.ndarray) -> float:
+        """Add ``inc`` (N,) to the log-weights and normalise; returns log sum_i w_i exp(inc_i).
 
-    def _reweight(self, inc: np.ndarray) -> None:
-        """Add the log-weight increment ``inc`` (N,); record collapse instead of crashing."""
+        A collapse (every new log-weight -inf or NaN) is recorded instead of raised: ``failed``
+        is set, ``n_failed`` counted, the weights reset to uniform, and -inf returned (the
+        likelihood estimate of this step is 0).
+        """
         logw = self.log_weights + inc
         ok = np.isfinite(logw)
         if not ok.any():
             self.failed = True
             self.n_failed += 1
-            self.log_likelihood = float("nan")
-            self.log_weights = np.full(self.N, -np.log(self.N))
-            return
-        logw = np.where(ok, logw, -np.inf)
-        total = logsumexp(logw)
-        self.log_likelihood = float(total)  # log_weights were normalised: sum_i w_i g(x_i)
+            self._set_log_weights(self._uniform_logw)
+            return float("-inf")
+        if not ok.all():
+            logw = np.where(ok, logw, -np.inf)
+        logw, total = log_normalise(logw)
+        self._set_log_weights(logw)
+        return total
+
+    def _resample_due(self, z: np.ndarray | None) -> bool:
+        if self.failed:
+            return False  # uniform weights: resampling would only lose diversity
+        if self.ess_threshold >= 1.0:
+            return z is not None or self._proposal_logw is not None
+        return self.ess < self.ess_threshold * self.N
+
+    def update(self, z: np.ndarray | None) -> None:
+        """Weight by g_n(z | x), estimate (weighted mean before resampling), resample when due.
+
+        ``z`` (d_y,): NaN entries are missing components; None (or all NaN) is no observation,
+        which leaves the weights as they are (bar a proposal's log-weight) and adds 0 to the
+        log-likelihood.
+        """
+        z = self._check_z(z)
+        self.resampled = False
+        self.failed = False
+        inc = self._log_increment(z)
+        self.log_likelihood = 0.0 if inc is None else self._reweight(inc)
+        self._finish_update(z)
+
+    def _finish_update(self, z: np.ndarray | None, *, resample: bool | None = None) -> None:
+        """Running total, ESS, the posterior estimate, then resampling.
+
+        ``resample``: None decides by the ESS rule (:meth:`_resample_due`, after the ESS is
+        computed); True or False forces it.
+        """
         self.log_likelihood_total += self.log_likelihood
-        self.log_weights = logw - total
+        self._z_prev = z
+        w = self._w
+        if self.failed:
+            self.ess = 0.0
+            # keep the last finite estimate: this step's prediction, else the previous posterior
+            if np.all(np.isfinite(self.x_prior)):
+                self.x, self._src = self.x_prior, self._prior_src
+                self._var = None
+            else:
+                self.x, self._src, self._var = self.x_post, self._post_src, None
+            self.x_post, self._post_src = self.x, self._src
+        else:
+            self.ess = float(1.0 / (w @ w))
+            last = self.x_post, self._post_src
+            self._set_estimate(post=True)
+            if not np.all(np.isfinite(self.x)):  # a particle of positive weight is not finite
+                self.x_post, self._post_src = last
+                self.x, self._src, self._var = last[0], last[1], None
+        if resample is None:
+            resample = self._resample_due(z)
+        if resample:
+            self._resample()
 
     def _resample(self) -> None:
-        idx = self.resampler(self.weights, self.rng)
-        self.particles = np.ascontiguousarray(self.particles[idx])
-        self.log_weights = np.full(self.N, -np.log(self.N))
+        idx = self.resampler(self._w, self.rng)
+        self.particles = self.particles[idx]
+        self._set_log_weights(self._uniform_logw)
         self.resampled = True
 
     # -- output ------------------------------------------------------------------------------
@@ -233,8 +372,15 @@ class ParticleFilter(FilterBase):
         return rec
 
     def _kept(self) -> dict[str, np.ndarray]:
-        particles, w = self._P_post_src
-        return {"particles": particles, "log_weights": np.log(w)}
+        particles, w, _ = self._post_src
+        with np.errstate(divide="ignore"):
+            logw = np.log(w)
+        return {"particles": particles, "log_weights": logw}
+
+    def _summary(self) -> dict[str, Any]:
+        out = super()._summary()
+        out["n_failed"] = int(self.n_failed)
+        return out
 
     def config(self) -> dict[str, Any]:
         return {

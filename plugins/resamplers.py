@@ -27,10 +27,14 @@ def check_weights(weights: np.ndarray) -> np.ndarray:
 
 
 def _inverse_cdf(w: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Indices i with cumsum(w)[i-1] <= u < cumsum(w)[i], for sorted or unsorted u in [0, 1)."""
+    """Indices i with c[i-1] <= u < c[i], c = cumsum(w) / sum(w), for u in [0, 1).
+
+    Dividing by the last partial sum makes c[-1] exactly 1, so every u < 1 finds an index, and
+    c[i] > u >= c[i-1] implies w_i > 0: a particle of weight 0 is never drawn.
+    """
     c = np.cumsum(w)
-    c[-1] = 1.0  # guard against rounding: every u < 1 finds an index
-    return np.searchsorted(c, u, side="right").astype(np.int64)
+    c /= c[-1]
+    return np.searchsorted(c, u, side="right").astype(np.int64, copy=False)
 
 
 def multinomial(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
