@@ -15,6 +15,7 @@ counts them).
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -69,6 +70,10 @@ def _band(ax, x, vals: np.ndarray, label: str, color) -> None:
     ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2, linewidth=0)
 
 
+def _title(ax, text: str) -> None:
+    ax.set_title("\n".join(textwrap.wrap(text, 64)), fontsize=10)
+
+
 def _figure(width=6.4, height=4.2) -> Figure:
     fig = Figure(figsize=(width, height), layout="constrained")
     FigureCanvasAgg(fig)
@@ -107,7 +112,7 @@ def nmse_vs(
     ax.set_ylabel("NMSE")
     if logy:
         ax.set_yscale("log")
-    ax.set_title(title or f"NMSE against {dim} (mean ± 1 std over {da.sizes['run']} runs)")
+    _title(ax, title or f"NMSE against {dim} (mean ± 1 std over {da.sizes['run']} runs)")
     ax.grid(alpha=0.3)
     ax.legend()
     if path is not None:
@@ -128,7 +133,7 @@ def rmse_vs_time(
     ax.set_xlabel("time")
     ax.set_ylabel("RMSE")
     where = ", ".join(f"{k}={v}" for k, v in sel.items())
-    ax.set_title(title or ("RMSE against time" + (f" ({where})" if where else "")))
+    _title(ax, title or ("RMSE against time" + (f" ({where})" if where else "")))
     ax.grid(alpha=0.3)
     ax.legend()
     if path is not None:
@@ -222,7 +227,11 @@ def posterior_kde(
     for ax in axes[n:]:
         ax.set_visible(False)
     axes[0].legend(fontsize=8)
-    fig.suptitle(title or f"Marginal posteriors at t = {kts[k]:g} (weighted Gaussian KDE)")
+    fig.suptitle(
+        "\n".join(textwrap.wrap(title or "", 80))
+        or f"Marginal posteriors at t = {kts[k]:g} (weighted Gaussian KDE)",
+        fontsize=11,
+    )
     if path is not None:
         save(fig, path)
     return fig

@@ -498,7 +498,8 @@ class Spec:
         return to_jsonable(d)
 
     def to_json(self) -> str:
-        return json.dumps(self.to_dict(), sort_keys=True)
+        """JSON of :meth:`to_dict`, keys in spec order (filter order is kept; the hash sorts)."""
+        return json.dumps(self.to_dict())
 
     def numbers_dict(self) -> dict:
         """The parts that decide the numbers (no title, no plot table)."""

@@ -85,7 +85,7 @@ def prepare_dir(out: str | Path, spec: Spec) -> Path:
                 "holds one experiment: use a new --out directory, or delete this one to start over."
             )
     doc = {"spec": spec.to_dict(), "hash": spec.hash, "cpfw": __version__}
-    write_atomic(spec_file, json.dumps(doc, indent=2, sort_keys=True).encode("utf-8"))
+    write_atomic(spec_file, json.dumps(doc, indent=2).encode("utf-8"))
     return out
 
 

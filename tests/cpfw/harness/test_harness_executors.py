@@ -1,0 +1,103 @@
+"""Same spec, same numbers: serial, local processes and a real dask LocalCluster; adding a filter
+changes no other filter's numbers."""
+
+import distributed
+import numpy as np
+import pytest
+
+import cpfw
+from cpfw.harness import cell_keys, load_spec
+from cpfw.harness.executors import THREAD_LIMITS, process_pool, worker_env
+
+SPEC = {
+    "seed": 11,
+    "n_runs": 2,
+    "model": {"name": "lorenz96", "d_x": [8, 12], "n_obs": 10},
+    "filters": {
+        "pf": {"filter": "bootstrap", "N": 20},
+        "cpf": {
+            "filter": "bootstrap",
+            "N": 20,
+            "constraint": "barrier",
+            "constraint_params": {"p": 4.0},
+        },
+    },
+}
+NUMBERS = ("nmse", "rmse", "ess", "failed", "n_collapsed")
+
+
+def assert_same_numbers(a, b, filters=None):
+    for v in NUMBERS:
+        x, y = a[v], b[v]
+        if filters is not None:
+            x, y = x.sel(filter=filters), y.sel(filter=filters)
+        assert x.dims == y.dims
+        assert np.array_equal(x.values, y.values, equal_nan=True), v
+
+
+@pytest.fixture(scope="module")
+def serial():
+    return cpfw.compare(SPEC, executor="serial")
+
+
+def test_results_are_not_trivial(serial):
+    assert serial["failed"].sum() == 0
+    nmse = serial["nmse"].values
+    assert np.all(np.isfinite(nmse)) and np.unique(nmse).size == nmse.size  # runs differ
+    assert cell_keys(load_spec(SPEC)).__len__() == 2 * 2 * 2
+
+
+def test_processes_equal_serial(serial):
+    assert_same_numbers(serial, cpfw.compare(SPEC, executor="processes", max_workers=2))
+
+
+def test_workers_get_thread_limits_before_numpy():
+    pool = process_pool(1)
+    try:
+        with worker_env():
+            fut = pool.submit(_worker_limits)
+        env, numba_threads = fut.result(timeout=60)
+    finally:
+        pool.shutdown()
+    assert env == THREAD_LIMITS
+    assert numba_threads == 1  # numba read NUMBA_NUM_THREADS=1 at its import in the worker
+
+
+def _worker_limits():
+    import os
+
+    import numba
+
+    return {k: os.environ.get(k) for k in THREAD_LIMITS}, numba.config.NUMBA_NUM_THREADS
+
+
+def test_dask_local_cluster_equals_serial(serial):
+    with (
+        distributed.LocalCluster(
+            n_workers=2,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        assert len(client.scheduler_info()["workers"]) == 2
+        by_client = cpfw.compare(SPEC, executor=client)
+        by_address = cpfw.compare(SPEC, executor="dask", scheduler=cluster.scheduler_address)
+    assert_same_numbers(serial, by_client)
+    assert_same_numbers(serial, by_address)
+
+
+def test_adding_a_filter_changes_no_other_number(serial):
+    bigger = {**SPEC, "filters": dict(SPEC["filters"])}
+    # a new filter, listed first, with a sweep dim of its own
+    bigger["filters"] = {
+        "apf": {"filter": "auxiliary", "N": [10, 20]},
+        **SPEC["filters"],
+    }
+    res = cpfw.compare(bigger, executor="serial")
+    assert res.sizes["N"] == 2 and list(res["filter"].values) == ["apf", "pf", "cpf"]
+    for N in (10, 20):  # the old filters do not depend on the new dim: broadcast along it
+        assert_same_numbers(serial, res.sel(N=N), filters=["pf", "cpf"])
+    assert not np.array_equal(res["nmse"].sel(filter="apf", N=10), res["nmse"].sel(filter="apf", N=20))
