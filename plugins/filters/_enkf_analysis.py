@@ -148,16 +148,25 @@ def letkf_analysis(
     noise: ObsNoise,
     local_idx: np.ndarray,
     sqrt_rho: np.ndarray,
-    chunk: int = 64,
+    chunk: int = 100,
 ) -> tuple[np.ndarray, float]:
     """LETKF (Hunt et al. 2007): one ETKF per state component on its tapered local observations.
 
     ``local_idx`` (d, m_loc) indexes the observed components near each state component and
     ``sqrt_rho`` (d, m_loc) is the square root of their Gaspari-Cohn weight (0 for padding); the
-    local whitened observations are Yw[:, idx] sqrt(rho), i.e. R_loc^{-1} = diag(rho) R^{-1}
-    (R must be diagonal). Components are processed in chunks by batched thin SVDs, so the Python
-    loop runs over chunks of components, never over members. The log-likelihood is the global
-    (unlocalised) Gaussian innovation likelihood.
+    local whitened observations are Yl = Yw[:, idx] sqrt(rho), i.e. R_loc^{-1} = diag(rho) R^{-1}
+    (R must be diagonal), and dl = dw[idx] sqrt(rho).
+
+    The local ETKF is computed from the small m_loc x m_loc Gram matrix Yl^T Yl = V diag(lam) V^T
+    (batched eigh over a chunk of components) instead of an SVD of the N x m_loc matrix Yl. With
+    a = N - 1 and the ETKF formulas of :func:`_etkf_update` rewritten through Yl U = Yl V:
+
+        w    = Yl V diag(1 / (a + lam)) V^T dl
+        T x  = x + Yl V diag(phi) V^T Yl^T x,   phi = (sqrt(a / (a + lam)) - 1) / lam
+             = -1 / (sqrt(a + lam) (sqrt(a) + sqrt(a + lam)))   (finite at lam = 0)
+
+    The Python loop runs over chunks of components, never over members. The log-likelihood is
+    the global (unlocalised) Gaussian innovation likelihood.
     """
     N, d = E.shape
     xbar = E.mean(axis=0)
@@ -169,19 +178,25 @@ def letkf_analysis(
     m_loc = local_idx.shape[1]
     if m_loc == 0:
         Ea[:] = E
+    a0 = float(N - 1)
+    YwT = np.ascontiguousarray(Yw.T)  # (m, N)
     for c0 in range(0, d if m_loc else 0, chunk):
         c = slice(c0, min(d, c0 + chunk))
         idx, sr = local_idx[c], sqrt_rho[c]  # (B, m_loc)
-        Yl = np.transpose(Yw[:, idx], (1, 0, 2)) * sr[:, None, :]  # (B, N, m_loc)
+        YlT = YwT[idx] * sr[:, :, None]  # (B, m_loc, N)
         dl = dw[idx] * sr  # (B, m_loc)
-        U, s, _ = np.linalg.svd(Yl, full_matrices=False)  # U (B, N, r)
-        lam = s * s
-        denom = (N - 1) + lam
-        g = np.einsum("bnm,bm->bn", Yl, dl)
-        w = np.einsum("bnr,br->bn", U, np.einsum("bnr,bn->br", U, g) / denom)
-        a = A[:, c].T  # (B, N)
-        f1 = np.sqrt((N - 1) / denom) - 1.0
-        Ta = a + np.einsum("bnr,br->bn", U, f1 * np.einsum("bnr,bn->br", U, a))
-        Ea[:, c] = (xbar[c] + np.einsum("bn,bn->b", w, a))[None, :] + Ta.T
+        G = YlT @ np.transpose(YlT, (0, 2, 1))  # (B, m_loc, m_loc)
+        lam, V = np.linalg.eigh(G)
+        lam = np.clip(lam, 0.0, None)
+        sq = np.sqrt(a0 + lam)
+        phi = -1.0 / (sq * (np.sqrt(a0) + sq))
+        x = A[:, c].T  # (B, N) the anomalies of each component
+        # coefficients in the local observation space, then back to members through Yl
+        cw = np.einsum("bij,bj->bi", V, np.einsum("bji,bj->bi", V, dl) / (a0 + lam))
+        vx = np.einsum("bji,bj->bi", V, np.einsum("bjn,bn->bj", YlT, x))
+        ct = np.einsum("bij,bj->bi", V, phi * vx)
+        w = np.einsum("bjn,bj->bn", YlT, cw)  # (B, N)
+        Tx = x + np.einsum("bjn,bj->bn", YlT, ct)
+        Ea[:, c] = (xbar[c] + np.einsum("bn,bn->b", w, x))[None, :] + Tx.T
     U, lam = etkf_factors(Yw)
     return Ea, _loglik_from_factors(U, lam, Yw @ dw, dw, N, noise.logdet)
