@@ -48,8 +48,8 @@ class LinearGaussianObservation:
             )
         return y
 
-    def _factor(self, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """(observed index, inverse Cholesky factor L^{-1} of R_oo, log det(2 pi R_oo))."""
+    def _factor(self, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """(observed index, L^{-1} of R_oo, log det(2 pi R_oo), H_o^T (d_x, d_o) contiguous)."""
         key = mask.tobytes()
         got = self._cache.get(key)
         if got is None:
@@ -58,7 +58,7 @@ class LinearGaussianObservation:
             L = np.linalg.cholesky(R_oo)
             L_inv = np.linalg.solve(L, np.eye(idx.size))
             logdet = idx.size * _LOG2PI + 2.0 * np.log(np.diag(L)).sum()
-            got = (idx, L_inv, float(logdet))
+            got = (idx, L_inv, float(logdet), np.ascontiguousarray(self.H[idx].T))
             if len(self._cache) < 64:
                 self._cache[key] = got
         return got
@@ -69,10 +69,12 @@ class LinearGaussianObservation:
         mask = ~np.isnan(y)
         if not mask.any():
             return np.zeros(x.shape[0])
-        idx, L_inv, logdet = self._factor(mask)
-        resid = y[idx][None, :] - x @ self.H[idx].T  # (N, d_o)
+        idx, L_inv, logdet, H_oT = self._factor(mask)
+        resid = x @ H_oT  # (N, d_o); the sign does not matter below
+        resid -= y[idx]
         if self.R_is_diagonal:
-            white = resid * np.diag(L_inv)[None, :]
+            white = resid
+            white *= np.diag(L_inv)
         else:
             white = resid @ L_inv.T
         return -0.5 * (np.einsum("ij,ij->i", white, white) + logdet)
