@@ -154,3 +154,23 @@ def test_random_rotation_is_orthogonal_and_mean_preserving():
     # Haar: the mean of Omega over draws is the projection on the ones vector
     mean = np.mean([random_rotation(9, rng) for _ in range(4000)], axis=0)
     assert np.abs(mean - np.full((9, 9), 1 / 9)).max() < 4 * np.sqrt(1 / 8 / 4000)
+
+
+def test_classic_deterministic_lorenz96_benchmark():
+    """Lorenz-96, d_x = 40, sigma_x = 0, every component observed with R = I every 0.05, rk4 at
+    h = 0.05 (the published step), ETKF N = 20, infl = 1.02: the literature's analysis RMSE is
+    about 0.18-0.19 (Sakov & Oke 2008; DAPPER's reference runs); climatology is about 3.6."""
+    spun = cpfw.make_model(
+        "lorenz96", d_x=40, d_y=40, sigma_x=0.0, sigma_v=0.0, h=0.01, spinup=10.0, rng=0
+    )
+    m = cpfw.make_model(
+        "lorenz96", d_x=40, d_y=40, sigma_x=0.0, sigma_v=0.0, sigma_y=1.0, h=0.05, dt_obs=0.05,
+        n_obs=1200, spinup=0, x0=spun.x0, prior_std=1.0, scheme="rk4", rng=0,
+    )  # fmt: skip
+    data = cpfw.simulate(m, rng=1)
+    out = cpfw.make_filter("etkf", m, N=20, rng=2, infl=1.02).batch_filter(data["y"])
+    err = out["mean"].values[200:] - data["truth"].values[201:]
+    rmse = np.sqrt((err**2).mean(axis=1)).mean()
+    spread = np.sqrt(out["var"].values[200:].mean(axis=1)).mean()
+    assert 0.15 < rmse < 0.23, rmse
+    assert 0.8 < spread / rmse < 1.3, spread / rmse
