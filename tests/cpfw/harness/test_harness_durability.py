@@ -102,7 +102,7 @@ def test_changed_spec_is_refused(tmp_path):
     assert cpfw.harness.last_summary["skipped"] == 1
 
 
-PLUGIN = '''
+PLUGIN = """
 import cpfw
 from cpfw.particle import ParticleFilter
 from cpfw.protocols import PluginSpec
@@ -120,7 +120,7 @@ class Raising(ParticleFilter):
 @cpfw.hookimpl
 def cpfw_filters():
     return [PluginSpec("raising_test_filter", Raising, "raises at the third update (tests)")]
-'''
+"""
 
 
 def test_failing_filter_is_recorded_and_others_complete(tmp_path, monkeypatch):

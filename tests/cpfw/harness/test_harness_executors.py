@@ -100,4 +100,6 @@ def test_adding_a_filter_changes_no_other_number(serial):
     assert res.sizes["N"] == 2 and list(res["filter"].values) == ["apf", "pf", "cpf"]
     for N in (10, 20):  # the old filters do not depend on the new dim: broadcast along it
         assert_same_numbers(serial, res.sel(N=N), filters=["pf", "cpf"])
-    assert not np.array_equal(res["nmse"].sel(filter="apf", N=10), res["nmse"].sel(filter="apf", N=20))
+    assert not np.array_equal(
+        res["nmse"].sel(filter="apf", N=10), res["nmse"].sel(filter="apf", N=20)
+    )

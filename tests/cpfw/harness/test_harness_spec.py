@@ -92,8 +92,13 @@ def test_literal_list_is_not_a_sweep():
         ("N = 20", "Nparticles = 20", "filters.pf.Nparticles", "Nparticles"),
         ("N = 20", "N = 0", "filters.pf.N", "N = 0"),
         ("{p = [2.0, 4.0]}", "{q = 4.0}", "filters.cpf.constraint_params.q", "q = 4.0"),
-        ('filter = "bootstrap"\nN = 20', 'filter = "no_such"\nN = 20', "filters.pf.filter", "no_such"),
-        ("n_runs = 2", "n_runs = 2\n[output]\nkeep = \"all\"", "output.keep", 'keep = "all"'),
+        (
+            'filter = "bootstrap"\nN = 20',
+            'filter = "no_such"\nN = 20',
+            "filters.pf.filter",
+            "no_such",
+        ),
+        ("n_runs = 2", 'n_runs = 2\n[output]\nkeep = "all"', "output.keep", 'keep = "all"'),
     ],
 )
 def test_bad_specs_name_key_and_line(tmp_path, old, new, key, needle):

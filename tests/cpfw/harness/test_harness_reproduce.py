@@ -1,0 +1,70 @@
+"""`cpfw reproduce erdogan2026 --quick` with no configuration: both figures and the Datasets."""
+
+import subprocess
+import sys
+
+import numpy as np
+
+import cpfw
+from cpfw.harness import Spec
+from cpfw.harness.reproduce import spec_path
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def test_shipped_specs_are_valid_and_match_the_paper():
+    fig1 = Spec.from_toml(spec_path("erdogan2026_fig1"))
+    assert list(fig1.sweeps["d_x"].values) == list(range(50, 401, 50))
+    assert fig1.n_runs == 30 and fig1.model["n_obs"] == 100
+    assert {k: v["filter"] for k, v in fig1.filters.items()} == {
+        "PF": "bootstrap",
+        "APF": "auxiliary",
+        "CPF": "bootstrap",
+    }
+    assert fig1.filters["CPF"]["constraint"] == "barrier"
+    assert all(f["N"] == 100 for f in fig1.filters.values())
+    fig2 = Spec.from_toml(spec_path("erdogan2026_fig2"))
+    assert fig2.model["d_x"] == 400 and fig2.output["particle_times"] == [75]
+    assert fig2.plot["kde"]["components"] == [1, 10, 50, 60]  # the paper's 1-based names
+    assert fig2.plot["kde"]["component_base"] == 1
+    for name in ("erdogan2026_fig1_quick", "erdogan2026_fig2_quick"):
+        cpfw.harness.validate(Spec.from_toml(spec_path(name)))
+
+
+def test_reproduce_quick_cli(tmp_path):
+    out = tmp_path / "repro"
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cpfw.cli",
+            "reproduce",
+            "erdogan2026",
+            "--quick",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stderr
+    assert res.stderr == ""  # not a TTY: no progress bar
+    for png in ("fig1_nmse.png", "fig1_rmse.png", "fig2_posteriors.png"):
+        data = (out / png).read_bytes()
+        assert data[:8] == PNG and len(data) > 10_000, png
+    fig1 = cpfw.load(out / "fig1")
+    assert fig1["nmse"].dims == ("filter", "run", "d_x")
+    assert fig1["rmse"].dims == ("filter", "run", "d_x", "time")
+    assert dict(fig1.sizes) == {"filter": 3, "run": 4, "d_x": 4, "time": 100}
+    assert list(fig1["filter"].values) == ["PF", "APF", "CPF"]
+    assert fig1["failed"].sum() == 0
+    # the paper's qualitative claim at the largest quick d_x: the barrier CPF tracks, the PF does not
+    mean = fig1["nmse"].mean("run").sel(d_x=80)
+    assert float(mean.sel(filter="CPF")) < 0.5 * float(mean.sel(filter="PF"))
+    fig2 = cpfw.load(out / "fig2")
+    assert fig2["nmse"].dims == ("filter", "run") and fig2.sizes["run"] == 1
+    kept = cpfw.harness.kept_particles(out / "fig2", run=0)
+    assert kept["particles"].shape == (3, 1, 100, 80)
+    np.testing.assert_allclose(kept["kept_time"].values, [7.5])
+    assert "mean NMSE" in res.stdout and "CPF" in res.stdout

@@ -1,0 +1,113 @@
+"""cpfw.plot: the band is mean +- 1 std over runs, the KDE uses the weights, the truth is marked."""
+
+import numpy as np
+import pytest
+import xarray as xr
+from matplotlib.collections import PolyCollection
+
+from cpfw import ParameterError, plot
+
+
+def results(rng):
+    nmse = rng.uniform(0.1, 1.0, size=(2, 5, 3))
+    nmse[1, 2, 1] = np.nan  # a failed cell
+    rmse = rng.uniform(0.5, 2.0, size=(2, 5, 3, 4))
+    return xr.Dataset(
+        {
+            "nmse": (("filter", "run", "d_x"), nmse),
+            "rmse": (("filter", "run", "d_x", "time"), rmse),
+        },
+        coords={
+            "filter": ["A", "B"],
+            "run": np.arange(5),
+            "d_x": [10, 20, 30],
+            "time": [0.1, 0.2, 0.3, 0.4],
+        },
+    )
+
+
+def test_nmse_band_is_mean_and_std_over_runs(tmp_path):
+    ds = results(np.random.default_rng(0))
+    fig = plot.nmse_vs(ds, "d_x", path=tmp_path / "nmse.png")
+    ax = fig.axes[0]
+    lines = ax.get_lines()
+    assert [ln.get_label() for ln in lines] == ["A", "B (1 runs failed)"]
+    nmse = ds["nmse"].values
+    for i, line in enumerate(lines):
+        np.testing.assert_allclose(line.get_xdata(), [10, 20, 30])
+        np.testing.assert_allclose(line.get_ydata(), np.nanmean(nmse[i], axis=0))
+    bands = [c for c in ax.collections if isinstance(c, PolyCollection)]
+    verts = bands[1].get_paths()[0].vertices
+    std = np.nanstd(nmse[1], axis=0, ddof=1)
+    mean = np.nanmean(nmse[1], axis=0)
+    np.testing.assert_allclose(verts[1:4, 1], mean - std)  # lower edge of the band
+    assert (tmp_path / "nmse.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_rmse_vs_time_needs_a_point():
+    ds = results(np.random.default_rng(1))
+    with pytest.raises(ParameterError) as info:
+        plot.rmse_vs_time(ds)
+    assert info.value.parameter == "d_x"
+    fig = plot.rmse_vs_time(ds, d_x=20)
+    line = fig.axes[0].get_lines()[0]
+    np.testing.assert_allclose(line.get_ydata(), ds["rmse"].sel(filter="A", d_x=20).mean("run"))
+
+
+def kept(rng, log_w_b):
+    x = rng.normal(size=(2, 1, 400, 3))
+    x[1] += 3.0
+    lw = np.stack([np.full(400, -np.log(400)), log_w_b])[:, None, :]
+    return xr.Dataset(
+        {
+            "particles": (("filter", "kept_time", "particle", "state"), x),
+            "log_weights": (("filter", "kept_time", "particle"), lw),
+            "truth": (("kept_time", "state"), [[0.5, -1.0, 2.0]]),
+        },
+        coords={"filter": ["A", "B"], "kept_time": [7.5]},
+    )
+
+
+def test_posterior_kde_uses_weights_and_marks_truth(tmp_path):
+    rng = np.random.default_rng(2)
+    # filter B: weights favour particles above its mean, so its weighted KDE peak moves right
+    ds = kept(rng, np.zeros(400))
+    x_b = ds["particles"].values[1, 0, :, 0]
+    logw = np.where(x_b > 3.0, 0.0, -8.0)
+    logw -= np.log(np.exp(logw).sum())
+    ds["log_weights"].values[1, 0] = logw
+    fig = plot.posterior_kde(ds, [0, 2], path=tmp_path / "kde.png")
+    ax = fig.axes[0]
+    assert ax.get_title() == "X_1"
+    curves = {ln.get_label(): ln for ln in ax.get_lines()}
+    truth = curves["true value"]
+    assert truth.get_xdata()[0] == 0.5
+    grid, dens = curves["B"].get_xdata(), curves["B"].get_ydata()
+    assert np.trapezoid(dens, grid) == pytest.approx(1.0, abs=0.02)
+    w = np.exp(logw)
+    # the weighted KDE, written out: sum_i w_i N(g; x_i, bw^2), Scott's bandwidth with n_eff
+    n_eff = 1.0 / np.sum(w**2)
+    bw2 = np.cov(x_b, aweights=w) * n_eff ** (-2 / 5)
+    want = w @ np.exp(-0.5 * (grid[None, :] - x_b[:, None]) ** 2 / bw2) / np.sqrt(2 * np.pi * bw2)
+    np.testing.assert_allclose(dens, want, rtol=1e-9, atol=1e-12)
+    # a KDE keeps the weighted mean (about 3.8 here, against 3.0 without the weights)
+    assert np.trapezoid(grid * dens, grid) == pytest.approx(w @ x_b, abs=0.02)
+    assert abs(w @ x_b - x_b.mean()) > 0.5
+    assert abs(grid[np.argmax(curves["A"].get_ydata())]) < 0.4
+    assert fig.axes[1].get_title() == "X_3"
+    assert (tmp_path / "kde.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_posterior_kde_point_mass_and_bad_components():
+    rng = np.random.default_rng(3)
+    lw = np.full(400, -np.inf)
+    lw[7] = 0.0  # all the weight on one particle (ESS = 1)
+    ds = kept(rng, lw)
+    fig = plot.posterior_kde(ds, [1], label_base=0)
+    labels = [ln.get_label() for ln in fig.axes[0].get_lines()]
+    assert "B (point mass, ESS < 2)" in labels and fig.axes[0].get_title() == "X_1"
+    marker = [ln for ln in fig.axes[0].get_lines() if ln.get_label().startswith("B")][0]
+    assert marker.get_xdata()[0] == ds["particles"].values[1, 0, 7, 1]
+    with pytest.raises(ParameterError) as info:
+        plot.posterior_kde(ds, [3])
+    assert info.value.parameter == "components"
