@@ -18,6 +18,17 @@ class BootstrapPF(ParticleFilter):
     name = "bootstrap"
 
 
+def constrained(model, *, mu: float = 50.0, k: float = 100.0, p: float = 8.0, **params):
+    """The CPF preset: exactly BootstrapPF(model, constraint=Barrier(mu=mu, k=k, p=p), **params)."""
+    if "constraint" in params:
+        from cpfw.errors import ParameterError
+
+        raise ParameterError("constraint", "the constrained preset is the barrier; use bootstrap")
+    from cpfw import make_constraint
+
+    return BootstrapPF(model, constraint=make_constraint("barrier", mu=mu, k=k, p=p), **params)
+
+
 @hookimpl
 def cpfw_filters():
     return [
@@ -26,4 +37,5 @@ def cpfw_filters():
             BootstrapPF,
             "Bootstrap particle filter (takes constraint= for the constrained PF)",
         ),
+        PluginSpec("constrained", constrained, "The CPF: bootstrap PF with the barrier constraint"),
     ]

@@ -148,3 +148,18 @@ def test_names_distinguish_model_and_proposal():
     g = Barrier(as_proposal=True)
     assert g.name == "barrier_proposal" and g.params["as_proposal"] is True
     assert g.prior_side is None  # a proposal for pi_n starts from pi_0
+
+
+def test_constrained_preset_is_bootstrap_with_barrier():
+    model = cpfw.make_model("lorenz96", d_x=20, n_obs=5, rng=0)
+    data = cpfw.simulate(model, rng=1)
+    a = cpfw.make_filter("constrained", model, N=50, rng=3, p=4.0).batch_filter(data["y"])
+    c = cpfw.make_constraint("barrier", p=4.0)
+    b = cpfw.make_filter("bootstrap", model, N=50, rng=3, constraint=c).batch_filter(data["y"])
+    np.testing.assert_array_equal(a["mean"].values, b["mean"].values)
+    with pytest.raises(cpfw.ParameterError) as e:
+        cpfw.make_filter("constrained", model, constraint="rejection")
+    assert e.value.parameter == "constraint"
+    with pytest.raises(cpfw.ParameterError) as e:
+        cpfw.make_filter("constrained", model, mu=-1.0)
+    assert e.value.parameter == "mu"
