@@ -174,6 +174,7 @@ class ParticleFilter(FilterBase):
         self.n_failed = 0
         self.diagnostics: dict[str, float] = {}
         self._proposal_logw: np.ndarray | None = None
+        self._kept_src = (self.particles, self.log_weights)
         self._set_estimate(prior=True, post=True)
 
     # -- weights and estimates -------------------------------------------------------------------
@@ -348,6 +349,7 @@ class ParticleFilter(FilterBase):
             if not np.all(np.isfinite(self.x)):  # a particle of positive weight is not finite
                 self.x_post, self._post_src = last
                 self.x, self._src, self._var = last[0], last[1], None
+        self._kept_src = (self.particles, self.log_weights)
         if resample is None:
             resample = self._resample_due(z)
         if resample:
@@ -372,9 +374,7 @@ class ParticleFilter(FilterBase):
         return rec
 
     def _kept(self) -> dict[str, np.ndarray]:
-        particles, w, _ = self._post_src
-        with np.errstate(divide="ignore"):
-            logw = np.log(w)
+        particles, logw = self._kept_src
         return {"particles": particles, "log_weights": logw}
 
     def _summary(self) -> dict[str, Any]:

@@ -16,6 +16,8 @@ estimator, unbiased for p(y_n | y_{1:n-1}) in the product over n:
 
     log Z_n = log sum_i w_{n-1}^i g_n(mu^i) + log (1/N) sum_i g_n(x_n^i) / g_n(mu^{a_i}).
 
+``update(z)`` uses the first-stage values g_n(mu^{a_i}) that ``predict`` computed from ``z_next``;
+should z differ from z_next the weights stay exact (the first stage only shapes the proposal).
 ``x_prior`` after predict is the predictive mean, weighted by 1 / g_n(mu^{a_i}) to undo the
 look-ahead. ``predict()`` without ``z_next`` (no look-ahead available) moves as the bootstrap PF
 does and the following ``update`` is a bootstrap update (resampling when ESS / N <

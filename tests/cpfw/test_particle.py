@@ -405,3 +405,29 @@ def test_bad_observations_raise_before_any_work(lg):
 def test_unknown_resampler_lists_the_registered_ones(lg):
     with pytest.raises(cpfw.UnknownPluginError, match="systematic"):
         ParticleFilter(lg[0], rng=0, resampler="nope")
+
+
+class PoisonOne:
+    """A kernel wrapper that makes particle 0 NaN (an integration that blew up)."""
+
+    name = "poison"
+
+    def __init__(self, kernel):
+        self.kernel, self.model = kernel, kernel.model
+
+    def propagate(self, x, t0, t1, rng, **kw):
+        out = self.kernel.propagate(x, t0, t1, rng, **kw)
+        out[0] = np.nan
+        return out
+
+
+def test_a_non_finite_particle_gets_weight_zero(lg):
+    model, ys, _ = lg
+    pf = ParticleFilter(model, N=100, rng=0, ess_threshold=1e-9)
+    pf.kernel = PoisonOne(pf.kernel)
+    out = pf.batch_filter(ys, keep_particles=[3])
+    assert np.all(np.isfinite(out["mean"].values)) and np.all(np.isfinite(out["var"].values))
+    assert out["failed"].values.sum() == 0 and np.isfinite(out.attrs["log_likelihood_total"])
+    assert out["particles"].shape == (1, 100, 4)
+    assert np.isneginf(out["log_weights"].values[0, 0])
+    np.testing.assert_allclose(np.exp(out["log_weights"].values[0]).sum(), 1.0)
