@@ -141,6 +141,29 @@ def etkf_analysis(
     return Ea, _loglik_from_factors(U, lam, g, dw, N, noise.logdet)
 
 
+def _local_obs_space(YlT, dl, x, a0):
+    """Mean weights w (B, N) and transformed anomalies T x (B, N) from the m_loc x m_loc Gram."""
+    lam, V = np.linalg.eigh(YlT @ np.transpose(YlT, (0, 2, 1)))  # (B, m_loc), (B, m_loc, m_loc)
+    lam = np.clip(lam, 0.0, None)
+    sq = np.sqrt(a0 + lam)
+    phi = -1.0 / (sq * (np.sqrt(a0) + sq))
+    cw = np.einsum("bij,bj->bi", V, np.einsum("bji,bj->bi", V, dl) / (a0 + lam))
+    vx = np.einsum("bji,bj->bi", V, np.einsum("bjn,bn->bj", YlT, x))
+    ct = np.einsum("bij,bj->bi", V, phi * vx)
+    return np.einsum("bjn,bj->bn", YlT, cw), x + np.einsum("bjn,bj->bn", YlT, ct)
+
+
+def _local_ensemble_space(YlT, dl, x, a0):
+    """As :func:`_local_obs_space` from the N x N matrix Yl Yl^T (used when m_loc > N)."""
+    Yl = np.transpose(YlT, (0, 2, 1))  # (B, N, m_loc)
+    lam, U = np.linalg.eigh(Yl @ YlT)  # (B, N), (B, N, N)
+    lam = np.clip(lam, 0.0, None)
+    g = np.einsum("bnm,bm->bn", Yl, dl)
+    w = np.einsum("bnr,br->bn", U, np.einsum("bnr,bn->br", U, g) / (a0 + lam))
+    f1 = np.sqrt(a0 / (a0 + lam)) - 1.0
+    return w, x + np.einsum("bnr,br->bn", U, f1 * np.einsum("bnr,bn->br", U, x))
+
+
 def letkf_analysis(
     E: np.ndarray,
     HE: np.ndarray,
@@ -158,7 +181,8 @@ def letkf_analysis(
     (R must be diagonal), and dl = dw[idx] sqrt(rho).
 
     The local ETKF is computed from the small m_loc x m_loc Gram matrix Yl^T Yl = V diag(lam) V^T
-    (batched eigh over a chunk of components) instead of an SVD of the N x m_loc matrix Yl. With
+    (batched eigh over a chunk of components; the N x N matrix Yl Yl^T when m_loc > N) instead of
+    an SVD of the N x m_loc matrix Yl. With
     a = N - 1 and the ETKF formulas of :func:`_etkf_update` rewritten through Yl U = Yl V:
 
         w    = Yl V diag(1 / (a + lam)) V^T dl
@@ -180,23 +204,18 @@ def letkf_analysis(
         Ea[:] = E
     a0 = float(N - 1)
     YwT = np.ascontiguousarray(Yw.T)  # (m, N)
+    # bound the chunk's work arrays to about 2e6 floats (a large radius means a large m_loc)
+    chunk = max(1, min(chunk, int(2e6 // max(1, m_loc * max(N, m_loc)))))
     for c0 in range(0, d if m_loc else 0, chunk):
         c = slice(c0, min(d, c0 + chunk))
         idx, sr = local_idx[c], sqrt_rho[c]  # (B, m_loc)
         YlT = YwT[idx] * sr[:, :, None]  # (B, m_loc, N)
         dl = dw[idx] * sr  # (B, m_loc)
-        G = YlT @ np.transpose(YlT, (0, 2, 1))  # (B, m_loc, m_loc)
-        lam, V = np.linalg.eigh(G)
-        lam = np.clip(lam, 0.0, None)
-        sq = np.sqrt(a0 + lam)
-        phi = -1.0 / (sq * (np.sqrt(a0) + sq))
         x = A[:, c].T  # (B, N) the anomalies of each component
-        # coefficients in the local observation space, then back to members through Yl
-        cw = np.einsum("bij,bj->bi", V, np.einsum("bji,bj->bi", V, dl) / (a0 + lam))
-        vx = np.einsum("bji,bj->bi", V, np.einsum("bjn,bn->bj", YlT, x))
-        ct = np.einsum("bij,bj->bi", V, phi * vx)
-        w = np.einsum("bjn,bj->bn", YlT, cw)  # (B, N)
-        Tx = x + np.einsum("bjn,bj->bn", YlT, ct)
+        if m_loc <= N:  # the local observation space is the smaller one
+            w, Tx = _local_obs_space(YlT, dl, x, a0)
+        else:
+            w, Tx = _local_ensemble_space(YlT, dl, x, a0)
         Ea[:, c] = (xbar[c] + np.einsum("bn,bn->b", w, x))[None, :] + Tx.T
     U, lam = etkf_factors(Yw)
     return Ea, _loglik_from_factors(U, lam, Yw @ dw, dw, N, noise.logdet)
