@@ -75,6 +75,7 @@ class RK4:
         J = m.n_steps(t0, t1)
         h = (t1 - t0) / J
         out = np.array(x, dtype=np.float64, order="C", copy=True)
+        # no draws when the (additive) diffusion is zero at t0, e.g. Lorenz-96 with sigma_x = 0
         noisy = noise and self.stochastic and np.any(np.asarray(m.diffusion(out, t0)) != 0)
         z = np.empty((out.shape[0], m.d_w)) if noisy else None
         acc = np.empty_like(out)
