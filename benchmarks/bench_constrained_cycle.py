@@ -11,7 +11,10 @@ same data; the time per cycle is the best of ``--repeat`` runs. Target (issue 4)
 
 The barrier needs H x and H^T r for every particle at every step: two (N x d_x) by (d_x x d_y)
 matrix products per step (H is dense: I + V with V ~ N(0, sigma_v^2)), 2 N d_x d_y flops-pairs per
-step against about 4 N d_x for the Lorenz-96 drift, so the ratio grows with d_x.
+step against about 4 N d_x for the Lorenz-96 drift, so the ratio grows with d_x. The last column
+is the opt-in approximation ``Barrier(h_drop=0.01)``: the barrier drift uses only the selection
+rows of H (entries <= 0.01 dropped; sets, ``inside`` and weights keep the exact H), run by the
+O(nnz) CSR kernel.
 """
 
 from __future__ import annotations
@@ -47,15 +50,23 @@ def main() -> None:
         f"Lorenz-96, N = 100, one cycle (best of {args.repeat} x {args.cycles} cycles), "
         f"OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}"
     )
-    print(f"{'d_x':>5} {'d_y':>5} {'bootstrap ms':>13} {'barrier CPF ms':>15} {'ratio':>6}")
+    print(
+        f"{'d_x':>5} {'d_y':>5} {'bootstrap ms':>13} {'barrier CPF ms':>15} {'ratio':>6} "
+        f"{'h_drop CPF ms':>14} {'ratio':>6}"
+    )
     warm = cpfw.make_model("lorenz96", d_x=8, n_obs=2, rng=0)
-    per_cycle(warm, cpfw.simulate(warm, rng=0), "barrier", 0, 1)  # compile / load the caches
+    for c in ("barrier", cpfw.make_constraint("barrier", h_drop=0.01)):  # compile / load caches
+        per_cycle(warm, cpfw.simulate(warm, rng=0), c, 0, 1)
     for d in (50, 100, 200, 400):
         m = cpfw.make_model("lorenz96", d_x=d, n_obs=args.cycles, rng=0)
         data = cpfw.simulate(m, rng=1)
         t_b = per_cycle(m, data, None, 2, args.repeat)
         t_c = per_cycle(m, data, "barrier", 2, args.repeat)
-        print(f"{d:5d} {m.d_y:5d} {1e3 * t_b:13.2f} {1e3 * t_c:15.2f} {t_c / t_b:6.2f}")
+        t_s = per_cycle(m, data, cpfw.make_constraint("barrier", h_drop=0.01), 2, args.repeat)
+        print(
+            f"{d:5d} {m.d_y:5d} {1e3 * t_b:13.2f} {1e3 * t_c:15.2f} {t_c / t_b:6.2f} "
+            f"{1e3 * t_s:14.2f} {t_s / t_b:6.2f}"
+        )
     print("target: ratio <= 2.5 at d_x = 400")
 
 

@@ -101,6 +101,12 @@ class Barrier(ConstraintBase):
         unconstrained model with the Girsanov weight (targets pi_n); the prior stays pi_0.
     fused : bool
         Use a kernel's fused ``propagate_barrier`` when it has one (default True).
+    h_drop : float >= 0
+        Off by default (0: exact). Entries |H_ij| <= h_drop are dropped from H *in the barrier
+        drift only* (the sets' membership, the ``inside`` figure and the weights keep the exact H).
+        An explicit approximation of the constrained model for speed: with the paper's
+        H = rows of (I + V), sigma_v = 5e-4, h_drop = 0.01 leaves the selection rows, and the fused
+        Lorenz-96 kernel then costs O(d_y) instead of O(d_x d_y) per particle-step.
     """
 
     def __init__(
@@ -114,8 +120,10 @@ class Barrier(ConstraintBase):
         region: ConstraintSet | None = None,
         as_proposal: bool = False,
         fused: bool = True,
+        h_drop: float = 0.0,
     ):
         self.mu = check_nonnegative("mu", mu)
+        self.h_drop = check_nonnegative("h_drop", h_drop)
         self.k = check_positive("k", k)
         for name, val in (("as_proposal", as_proposal), ("fused", fused)):
             if not isinstance(val, bool):
@@ -126,7 +134,9 @@ class Barrier(ConstraintBase):
             prior_side, prior_box = None, None  # a proposal for pi_n starts from pi_0
         super().__init__(p=p, prior_side=prior_side, prior_box=prior_box, region=region)
         self.name = "barrier_proposal" if as_proposal else "barrier"
-        self.params.update(mu=self.mu, k=self.k, as_proposal=as_proposal, fused=fused)
+        self.params.update(
+            mu=self.mu, k=self.k, as_proposal=as_proposal, fused=fused, h_drop=self.h_drop
+        )
 
     def constrain(self, kernel: Kernel, model: Model) -> BarrierKernel:
         self.check_model(model)
@@ -163,6 +173,13 @@ class BarrierKernel:
         if window.y_next is None:
             return None
         return self.family.at(window.y_next)
+
+    def drift_set(self, cset: ConstraintSet) -> ConstraintSet:
+        """The set whose level function drives the drift: ``cset``, or its H with h_drop applied."""
+        if self.barrier.h_drop == 0 or not isinstance(cset, LikelihoodSet):
+            return cset
+        H = np.where(np.abs(cset.H_o) > self.barrier.h_drop, cset.H_o, 0.0)
+        return LikelihoodSet(cset.idx, H, cset.W, cset.w_diag, cset.centre, cset.bound, cset.d_x)
 
     @staticmethod
     def start_centre(lset: LikelihoodSet, x: np.ndarray, y_prev: np.ndarray | None) -> np.ndarray:
@@ -216,6 +233,7 @@ class BarrierKernel:
         moving = isinstance(cset, LikelihoodSet) and b.region is None
         if moving and c_start is None:
             c_start = self.start_centre(cset, x, window.y_prev)
+        cset = self.drift_set(cset)
         if moving and self._fused is not None and cset.w_diag is not None:
             return self._fused(
                 x,
@@ -257,6 +275,7 @@ class GuidedBarrierKernel(BarrierKernel):
         b, m = self.barrier, self.model
         moving = isinstance(cset, LikelihoodSet) and b.region is None
         c_start = self.start_centre(cset, x, window.y_prev) if moving else None
+        cset = self.drift_set(cset)
         t0, t1 = window.t0, window.t1
         J = m.n_steps(t0, t1)
         dt = (t1 - t0) / J

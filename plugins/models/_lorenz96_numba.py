@@ -141,3 +141,48 @@ def l96_barrier_window(x, n_steps, h, F, sigma, H, w, c0, c1, coef, k, p, rng, n
                 for m in range(d):
                     a = buf[m + 1] * (buf[m + 3] - buf[m]) - buf[m + 2] + F + U[i, m]
                     x[i, m] = buf[m + 2] + h * a
+
+
+@njit(cache=True)
+def l96_barrier_window_csr(
+    x, n_steps, h, F, sigma, indptr, indices, data, w, c0, c1, coef, k, p, rng, noise
+):
+    """:func:`l96_barrier_window` for a sparse H in CSR form (indptr, indices, data), d_o rows.
+
+    O(nnz(H)) per particle-step instead of two dense products; particle-major like
+    :func:`l96_em_window`, the draws in the order particle, step, component.
+    """
+    n, d = x.shape
+    d_o = indptr.size - 1
+    buf = np.empty(d + 3)
+    u = np.empty(d)
+    r = np.empty(d_o)
+    sq = sigma * np.sqrt(h)
+    for i in range(n):
+        buf[2 : d + 2] = x[i]
+        for j in range(n_steps):
+            s = j / n_steps
+            J = 0.0
+            for o in range(d_o):
+                q = 0.0
+                for e in range(indptr[o], indptr[o + 1]):
+                    q += data[e] * buf[indices[e] + 2]
+                ro = c0[o] + s * (c1[o] - c0[o]) - q
+                r[o] = w[o] * ro
+                J += ro * r[o]
+            z = coef * _expit(k * (0.5 * J - p))
+            u[:] = 0.0
+            for o in range(d_o):
+                zr = z * r[o]
+                for e in range(indptr[o], indptr[o + 1]):
+                    u[indices[e]] += data[e] * zr
+            _fill_halo(buf, d)
+            for m in range(d):
+                u[m] += buf[m + 1] * (buf[m + 3] - buf[m]) - buf[m + 2] + F
+            if noise:
+                for m in range(d):
+                    buf[m + 2] += h * u[m] + sq * rng.standard_normal()
+            else:
+                for m in range(d):
+                    buf[m + 2] += h * u[m]
+        x[i] = buf[2 : d + 2]

@@ -18,7 +18,7 @@ from cpfw.protocols import ExtraDrift, PluginSpec
 from cpfw.rng import RngLike, as_generator
 from cpfw.validation import check_int, check_nonnegative, check_positive, check_vector
 
-from ._lorenz96_numba import l96_barrier_window, l96_em_window
+from ._lorenz96_numba import l96_barrier_window, l96_barrier_window_csr, l96_em_window
 
 
 def l96_drift(x: np.ndarray, F: float) -> np.ndarray:
@@ -216,10 +216,37 @@ class Lorenz96EulerMaruyama:
         J_t = 1/2 sum_o w_o (c(t) - H x)_o^2, c(t) moving linearly from ``c_start`` at t0 to
         ``c_end`` at t1 (evaluated at the left end of each step); DESIGN.md section 2.
         ``H`` (d_o, d_x), ``w`` (d_o,) the diagonal of R_oo^{-1}. Returns the states at t1.
+        A dense H runs step-major with two BLAS products per step; an H with < 10% nonzeros (e.g.
+        the selection rows of the barrier's ``h_drop`` option) runs the O(nnz) CSR kernel.
         """
         m = self.model
         J = m.n_steps(t0, t1)
         out = np.array(x, dtype=np.float64, order="C", copy=True)
+        H = np.asarray(H, dtype=np.float64)
+        nz = H != 0
+        if nz.mean() < 0.1:  # sparse H (e.g. a selection): the O(nnz) CSR kernel
+            rows, cols = np.nonzero(nz)
+            indptr = np.zeros(H.shape[0] + 1, dtype=np.int64)
+            np.cumsum(np.bincount(rows, minlength=H.shape[0]), out=indptr[1:])
+            l96_barrier_window_csr(
+                out,
+                J,
+                (t1 - t0) / J,
+                m.F,
+                m.sigma_x,
+                indptr,
+                cols.astype(np.int64),
+                np.ascontiguousarray(H[rows, cols]),
+                np.ascontiguousarray(w, dtype=np.float64),
+                np.ascontiguousarray(c_start, dtype=np.float64),
+                np.ascontiguousarray(c_end, dtype=np.float64),
+                float(mu) * m.sigma_x**2,
+                float(k),
+                float(p),
+                rng,
+                bool(noise and m.sigma_x > 0),
+            )
+            return out
         l96_barrier_window(
             out,
             J,

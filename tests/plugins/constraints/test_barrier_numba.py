@@ -106,3 +106,48 @@ def test_filter_uses_the_fused_path(setup):
     # different RNG orders, same model: both track (errors of the same size)
     ea, eb = cpfw.nmse(a["mean"], data["truth"]), cpfw.nmse(b["mean"], data["truth"])
     assert ea < 0.2 and eb < 0.2
+
+
+def test_sparse_barrier_h_csr_kernel_matches_generic(setup):
+    """h_drop = 0.01 leaves the selection rows of H: the fused CSR kernel equals the generic path."""
+    model, fused, generic, x, window = setup
+    bar = Barrier(p=4.0, k=5.0, h_drop=0.01)
+    ck_f, ck_g = bar.constrain(fused, model), bar.constrain(generic, model)
+    lset = ck_g.window_set(window)
+    dset = ck_g.drift_set(lset)
+    assert np.count_nonzero(dset.H_o) == model.d_y  # the selection
+    assert np.count_nonzero(lset.H_o) == model.d_y * model.d_x  # the exact set is untouched
+    a = ck_f.move(x, window, np.random.default_rng(0), lset)
+    u = ck_g.drift(dset, window.y_prev, window.t0, window.t1)
+    b = generic.propagate(x, window.t0, window.t1, np.random.default_rng(0), extra_drift=u)
+    # with noise the two kernels draw in different orders; compare noise-free paths instead
+    a0 = fused.propagate_barrier(
+        x,
+        window.t0,
+        window.t1,
+        np.random.default_rng(0),
+        noise=False,
+        H=dset.H_o,
+        w=dset.w_diag,
+        c_start=window.y_prev,
+        c_end=dset.centre,
+        mu=bar.mu,
+        k=bar.k,
+        p=bar.p,
+    )
+    b0 = generic.propagate(
+        x, window.t0, window.t1, np.random.default_rng(0), extra_drift=u, noise=False
+    )
+    np.testing.assert_allclose(a0, b0, rtol=1e-10, atol=1e-10)
+    assert a.shape == b.shape and np.isfinite(a).all()
+    # the approximation is small: the end points differ from the exact-H barrier's by little
+    exact = Barrier(p=4.0, k=5.0).constrain(generic, model)
+    e0 = generic.propagate(
+        x,
+        window.t0,
+        window.t1,
+        np.random.default_rng(0),
+        noise=False,
+        extra_drift=exact.drift(lset, window.y_prev, window.t0, window.t1),
+    )
+    assert np.abs(e0 - b0).max() < 0.05 * np.abs(e0 - x).max()
