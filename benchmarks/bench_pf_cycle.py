@@ -49,12 +49,21 @@ def bench(d_x: int, cycles: int, N: int = 100) -> dict[str, float]:
     pf = cpfw.make_filter("bootstrap", model, N=N, rng=2)
     timer = TimedKernel(pf.kernel)
     pf.kernel = timer
+    loglik, ll_time = model.loglik, [0.0]
+
+    def timed_loglik(z, x):  # log g_n for all particles: the (N, d_x) @ (d_x, d_y) product
+        t = time.perf_counter()
+        out = loglik(z, x)
+        ll_time[0] += time.perf_counter() - t
+        return out
+
+    model.loglik = timed_loglik
     for n in range(1, 4):  # warm-up (numba cache load, BLAS, allocations)
         pf.predict(y[n])
         pf.update(y[n])
-    total, kernel, upd, resampled = [], [], [], 0
+    total, kernel, upd, ll, resampled = [], [], [], [], 0
     for n in range(4, cycles + 4):
-        timer.elapsed = 0.0
+        timer.elapsed = ll_time[0] = 0.0
         t0 = time.perf_counter()
         pf.predict(y[n])
         t1 = time.perf_counter()
@@ -63,8 +72,9 @@ def bench(d_x: int, cycles: int, N: int = 100) -> dict[str, float]:
         total.append(t2 - t0)
         kernel.append(timer.elapsed)
         upd.append(t2 - t1)
+        ll.append(ll_time[0])
         resampled += pf.resampled
-    total, kernel, upd = map(np.asarray, (total, kernel, upd))
+    total, kernel, upd, ll = map(np.asarray, (total, kernel, upd, ll))
     share = (total - kernel) / total
     return {
         "d_x": d_x,
@@ -72,6 +82,7 @@ def bench(d_x: int, cycles: int, N: int = 100) -> dict[str, float]:
         "kernel_ms": 1e3 * np.median(kernel),
         "outside_us": 1e6 * np.median(total - kernel),
         "update_us": 1e6 * np.median(upd),
+        "loglik_us": 1e6 * np.median(ll),
         "share": float(np.median(share)),
         "resampled": resampled / cycles,
     }
@@ -87,18 +98,23 @@ def main() -> None:
     print(f"bootstrap PF, Lorenz-96, N = 100, one observation cycle (median of {args.cycles})")
     print(
         f"{'d_x':>5} {'total ms':>9} {'kernel ms':>10} {'outside us':>11} {'update us':>10} "
-        f"{'outside share':>14} {'resampled':>10}"
+        f"{'of it log g':>12} {'outside share':>14} {'resampled':>10}"
     )
     for r in rows:
         print(
             f"{r['d_x']:>5} {r['total_ms']:>9.2f} {r['kernel_ms']:>10.2f} {r['outside_us']:>11.0f} "
-            f"{r['update_us']:>10.0f} {100 * r['share']:>13.1f}% {r['resampled']:>10.2f}"
+            f"{r['update_us']:>10.0f} {r['loglik_us']:>12.0f} {100 * r['share']:>13.1f}% "
+            f"{r['resampled']:>10.2f}"
         )
+    print(
+        "outside = total - kernel (weights, ESS, estimates, resampling, bookkeeping); update = "
+        "update(); log g = model.loglik inside it; shares are medians of per-cycle shares"
+    )
     last = rows[-1]
     verdict = "meets" if last["share"] <= 0.05 else "MISSES"
     print(
         f"d_x = {last['d_x']}: share outside the kernel {100 * last['share']:.1f}% "
-        f"({verdict} the target <= 5%); cycle / kernel = {last['total_ms'] / last['kernel_ms']:.3f}"
+        f"({verdict} the target <= 5%); cycle / kernel = {1 / (1 - last['share']):.3f}"
     )
     print(
         f"reference (not measured here): DAPPER's PartFilt takes about {DAPPER_PARTFILT_RATIO}x a "
