@@ -125,11 +125,22 @@ class Lorenz96(SDEModel):
         }
 
     def _spin_up(self, spinup: float, gen: np.random.Generator) -> np.ndarray:
-        """U(0,1)^d_x, EM for ``spinup`` time units, stopped at a uniformly drawn step of the second half."""
+        """U(0,1)^d_x integrated for ``spinup`` time units with the model's scheme (DESIGN.md s. 6),
+        stopped at a uniformly drawn step of the second half (DESIGN.md section 2)."""
         total = self.n_steps(0.0, spinup)
         stop = int(gen.integers(total // 2, total + 1))
         x = gen.uniform(0.0, 1.0, size=(1, self.d_x))
-        l96_em_window(x, stop, spinup / total, self.F, self.sigma_x, gen, self.sigma_x > 0)
+        if self.scheme == "euler_maruyama":  # the fused kernel, without a registry round trip
+            l96_em_window(x, stop, spinup / total, self.F, self.sigma_x, gen, self.sigma_x > 0)
+        else:
+            from cpfw.kernels import make_kernel
+
+            x = make_kernel(self.scheme, self).propagate(x, 0.0, stop * spinup / total, gen)
+        if not np.all(np.isfinite(x)):
+            raise ParameterError(
+                "h",
+                f"the spin-up with scheme {self.scheme!r} at h = {self.h} diverged; use a smaller h",
+            )
         return x[0]
 
     # -- the SDE -------------------------------------------------------------------------------

@@ -123,3 +123,21 @@ def test_deterministic_classic_benchmark():
     out = cpfw.make_kernel("euler_maruyama", m).propagate(x, 0, 1.0, np.random.default_rng(0))
     np.testing.assert_allclose(out, x)  # x_i = F is a fixed point
     np.testing.assert_array_equal(m.H, np.eye(40)[m.observed])
+
+
+def test_spinup_uses_the_model_scheme():
+    # Euler at h = 0.05 diverges on Lorenz-96; the classic deterministic benchmark uses RK4 at 0.05
+    m = cpfw.make_model(
+        "lorenz96",
+        d_x=40,
+        d_y=40,
+        sigma_x=0.0,
+        sigma_v=0.0,
+        h=0.05,
+        scheme="rk4",
+        prior_std=1.0,
+        rng=0,
+    )
+    assert np.all(np.isfinite(m.x0)) and 1.0 < m.x0.mean() < 4.0
+    with pytest.raises(ParameterError, match="h"):
+        cpfw.make_model("lorenz96", d_x=40, sigma_x=0.0, h=0.05, rng=0)
