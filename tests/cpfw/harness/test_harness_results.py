@@ -138,3 +138,28 @@ def test_progress_bar_on_tty_only():
         q.finish_cell(False)
         q.close()
         assert stream.getvalue() == ""
+
+
+def test_cli_run_and_plot(tmp_path, capsys):
+    from cpfw.cli import main
+
+    spec = tmp_path / "spec.toml"
+    spec.write_text(
+        'seed = 1\nn_runs = 2\n[model]\nname = "lorenz96"\nd_x = [8, 10]\nn_obs = 6\n'
+        '[filters.pf]\nfilter = "bootstrap"\nN = 20\n'
+        '[output]\nkeep = "particles"\nparticle_times = [6]\n'
+        "[plot]\nkde = {run = 1, components = [1, 3], component_base = 1}\n"
+    )
+    out = tmp_path / "out"
+    assert main(["run", str(spec), "--out", str(out), "--executor", "serial", "--quiet"]) == 0
+    assert "4 cells (4 computed, 0 skipped, 0 failed)" in capsys.readouterr().out
+    assert main(["plot", str(out)]) == 0
+    printed = capsys.readouterr().out
+    for png in ("nmse.png", "rmse.png", "posteriors.png"):
+        assert f"wrote {out / png}" in printed
+        assert (out / png).read_bytes()[:4] == b"\x89PNG"
+    # a bad spec is a one-line error with status 2
+    spec.write_text(spec.read_text().replace("n_obs = 6", "n_obs = []"))
+    assert main(["run", str(spec), "--out", str(tmp_path / "o2"), "--executor", "serial"]) == 2
+    err = capsys.readouterr().err
+    assert "model.n_obs" in err and "line 6" in err and "empty sweep" in err
