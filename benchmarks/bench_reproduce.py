@@ -26,6 +26,11 @@ import tempfile
 import time
 from pathlib import Path
 
+# The serial timings run in this process: give it the thread limits of a harness worker before
+# numpy is imported (with two BLAS threads the barrier's matrix products oversubscribe the cores).
+for _k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ.setdefault(_k, "1")
+
 TARGET_MIN = 15.0
 
 

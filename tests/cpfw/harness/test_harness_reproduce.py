@@ -27,7 +27,13 @@ def test_shipped_specs_are_valid_and_match_the_paper():
     assert fig2.model["d_x"] == 400 and fig2.output["particle_times"] == [75]
     assert fig2.plot["kde"]["components"] == [1, 10, 50, 60]  # the paper's 1-based names
     assert fig2.plot["kde"]["component_base"] == 1
-    for name in ("erdogan2026_fig1_quick", "erdogan2026_fig2_quick"):
+    names = (
+        "erdogan2026_fig1",
+        "erdogan2026_fig2",
+        "erdogan2026_fig1_quick",
+        "erdogan2026_fig2_quick",
+    )
+    for name in names:  # plugin and parameter names, and a dry build of every model and filter
         cpfw.harness.validate(Spec.from_toml(spec_path(name)))
 
 
