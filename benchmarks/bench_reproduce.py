@@ -119,11 +119,23 @@ def main() -> None:
     cpfw.compare(batch, executor="processes", max_workers=workers)
     t_par = time.perf_counter() - t0
     eff = t_ser / (workers * t_par)
+    tiny = _one_point(base, 8, workers)
+    tiny["model"]["n_obs"] = 1
+    t0 = time.perf_counter()
+    cpfw.compare(tiny, executor="processes", max_workers=workers)
+    t_start = (
+        time.perf_counter() - t0
+    )  # pool start-up (spawn, imports, numba cache) + trivial cells
+    eff_steady = t_ser / (workers * max(t_par - t_start, 1e-9))
     print(f"  serial: {t_ser:6.2f} s  ({nb / t_ser:.3f} cells/s)")
     print(
         f"  processes x{workers}: {t_par:6.2f} s  ({nb / t_par:.3f} cells/s, pool start-up included)"
     )
-    print(f"  speed-up {t_ser / t_par:.2f}x, parallel efficiency {eff:.2f}")
+    print(f"  speed-up {t_ser / t_par:.2f}x, parallel efficiency {eff:.2f} (start-up included)")
+    print(
+        f"  pool start-up {t_start:.2f} s; without it: efficiency {eff_steady:.2f} "
+        "(what a 720-cell run sees)"
+    )
 
     print(f"  load average now: {os.getloadavg()[0]:.2f}")
     eff = min(
@@ -132,7 +144,7 @@ def main() -> None:
     wall = serial_total / (workers * eff)
     print(
         f"\n3. projected Fig. 1 wall time on {workers} cores: {wall / 60:.2f} min "
-        f"(serial {serial_total / 60:.2f} min / ({workers} x {eff:.2f})); "
+        f"(serial {serial_total / 60:.2f} min / ({workers} x {eff:.2f}) + start-up); "
         f"{n_cells / wall:.3f} cells/s"
     )
     print(
