@@ -138,10 +138,8 @@ def main() -> None:
     )
 
     print(f"  load average now: {os.getloadavg()[0]:.2f}")
-    eff = min(
-        eff, 1.0
-    )  # > 1 only when the serial timing was slowed by other work; never project it
-    wall = serial_total / (workers * eff)
+    eff = min(eff_steady, 1.0)  # > 1 only when the serial timing was slowed by other work
+    wall = serial_total / (workers * eff) + t_start
     print(
         f"\n3. projected Fig. 1 wall time on {workers} cores: {wall / 60:.2f} min "
         f"(serial {serial_total / 60:.2f} min / ({workers} x {eff:.2f}) + start-up); "
