@@ -15,7 +15,7 @@ import warnings
 
 import numpy as np
 import pytest
-from filterpy.kalman import KalmanFilter
+from kalman_reference import kalman_reference
 
 import cpfw
 from cpfw.errors import ParameterError
@@ -39,27 +39,9 @@ def lg_model(n_obs: int = 50, H=H, R=R):
 
 
 def kalman(model, ys):
-    """filterpy's KF on ``ys`` (M, d_y): means (M, d_x), variances (M, d_x), log-likelihoods (M,).
-
-    A row with NaN components is assimilated with those rows of H and R removed (all NaN: no update).
-    """
-    kf = KalmanFilter(dim_x=model.d_x, dim_z=model.d_y)
-    kf.x, kf.P = model.m0.copy(), model.P0.copy()
-    kf.F, kf.Q = model.transition(0.0, DT)
-    kf.H, kf.R = model.H, model.R
-    means, var, ll = [], [], []
-    for y in ys:
-        kf.predict()
-        o = ~np.isnan(y)
-        if o.any():
-            kf.dim_z = int(o.sum())
-            kf.update(y[o], R=model.R[np.ix_(o, o)], H=model.H[o])
-            ll.append(kf.log_likelihood)
-        else:
-            ll.append(0.0)
-        means.append(kf.x.copy())
-        var.append(np.diag(kf.P).copy())
-    return np.array(means), np.array(var), np.array(ll)
+    """The Kalman reference: means (M, d_x), variances (M, d_x), log-likelihoods (M,)."""
+    k = kalman_reference(model, ys)
+    return k.mean, k.var, k.loglik
 
 
 @pytest.fixture(scope="module")

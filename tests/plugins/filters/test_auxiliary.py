@@ -14,7 +14,7 @@ import warnings
 import numpy as np
 import pytest
 from cpfw_plugins.filters.auxiliary import AuxiliaryPF
-from filterpy.kalman import KalmanFilter
+from kalman_reference import kalman_reference
 
 import cpfw
 from cpfw.errors import ParameterError
@@ -37,17 +37,9 @@ def lg_model(n_obs: int = 50):
 
 
 def kalman(model, ys):
-    kf = KalmanFilter(dim_x=4, dim_z=2)
-    kf.x, kf.P = model.m0.copy(), model.P0.copy()
-    kf.F, kf.Q = model.transition(0.0, DT)
-    kf.H, kf.R = model.H, model.R
-    out = []
-    for y in ys:
-        kf.predict()
-        kf.update(y)
-        out.append((kf.x.copy(), np.diag(kf.P).copy(), kf.log_likelihood))
-    m, v, ll = zip(*out, strict=True)
-    return np.array(m), np.array(v), np.array(ll)
+    """The Kalman reference: means (M, d_x), variances (M, d_x), log-likelihoods (M,)."""
+    k = kalman_reference(model, ys)
+    return k.mean, k.var, k.loglik
 
 
 @pytest.fixture(scope="module")

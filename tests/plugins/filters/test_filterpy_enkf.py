@@ -4,7 +4,7 @@ Kalman filter on the linear model."""
 from __future__ import annotations
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
+from kalman_reference import kalman_reference
 
 import cpfw
 
@@ -23,18 +23,9 @@ def linear_model(n_obs=20):
 
 
 def kalman(model, z):
-    kf = KalmanFilter(dim_x=model.d_x, dim_z=model.d_y)
-    kf.x, kf.P = model.m0.copy(), model.P0.copy()
-    xs, Ps = [], []
-    for n, zn in enumerate(z):
-        kf.F, kf.Q = model.transition(model.times[n], model.times[n + 1])
-        kf.predict()
-        o = ~np.isnan(zn)
-        if o.any():
-            kf.update(zn[o], R=model.R[np.ix_(o, o)], H=model.H[o])
-        xs.append(kf.x.copy())
-        Ps.append(kf.P.copy())
-    return np.array(xs), np.array(Ps)
+    """The Kalman reference: means (M, d_x) and covariances (M, d_x, d_x)."""
+    k = kalman_reference(model, z)
+    return k.mean, k.cov
 
 
 def run(f, z):
