@@ -145,19 +145,26 @@ class Registry:
         return plugin.factory(*args, **params)
 
 
-def _check_params(plugin: RegisteredPlugin, params: dict[str, Any]) -> None:
+def accepted_parameters(factory: Any) -> list[str] | None:
+    """The keyword parameters a plugin factory accepts (None: any, it takes ``**kwargs``)."""
     try:
-        sig = inspect.signature(plugin.factory)
+        sig = inspect.signature(factory)
     except (TypeError, ValueError):
-        return
+        return None
     ps = sig.parameters.values()
     if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in ps):
-        return
-    accepted = [
+        return None
+    return [
         p.name
         for p in ps
         if p.kind in (inspect.Parameter.KEYWORD_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
     ]
+
+
+def _check_params(plugin: RegisteredPlugin, params: dict[str, Any]) -> None:
+    accepted = accepted_parameters(plugin.factory)
+    if accepted is None:
+        return
     for key in params:
         if key not in accepted:
             raise ParameterError(

@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import copy
 import hashlib
-import inspect
 import itertools
 import json
 import re
@@ -55,6 +54,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ParameterError
+from ..registry import accepted_parameters
 from ..results import to_jsonable
 
 __all__ = ["Spec", "SpecError", "Sweep", "load_spec", "KEEP_CHOICES"]
@@ -456,20 +456,10 @@ class Spec:
             raise self._err(
                 name_path or path + ("name" if kind == "models" else "filter",), str(exc)
             ) from None
-        try:
-            sig = inspect.signature(plugin.factory)
-        except (TypeError, ValueError):
+        accepted = accepted_parameters(plugin.factory)
+        if accepted is None:
             return
-
-        ps = sig.parameters.values()
-        if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in ps):
-            return
-        accepted = [
-            p.name
-            for p in ps
-            if p.kind in (inspect.Parameter.KEYWORD_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
-            and p.name not in ("model", "rng")
-        ]
+        accepted = [a for a in accepted if a not in ("model", "rng")]
         for key in params:
             if key not in skip and key not in accepted:
                 raise self._err(
