@@ -29,7 +29,14 @@ import xarray as xr
 from ..errors import ParameterError
 from .cells import CellKey, run_cell
 
-__all__ = ["EXECUTORS", "THREAD_LIMITS", "run_cells", "worker_env", "process_pool"]
+__all__ = [
+    "EXECUTORS",
+    "THREAD_LIMITS",
+    "run_cells",
+    "worker_env",
+    "process_pool",
+    "thread_limits_here",
+]
 
 EXECUTORS = ("serial", "processes", "dask")
 THREAD_LIMITS = {
@@ -69,6 +76,14 @@ def _limit_numba() -> None:
             numba.set_num_threads(1)
     except Exception:  # numba missing or its threading layer not up: nothing to limit
         pass
+
+
+def thread_limits_here() -> tuple[dict[str, str | None], int]:
+    """The thread-limit variables of this process and numba's thread count (run it in a worker
+    to check that the limits were in place before numpy and numba were imported)."""
+    import numba
+
+    return {k: os.environ.get(k) for k in THREAD_LIMITS}, int(numba.config.NUMBA_NUM_THREADS)
 
 
 def _dask_cell(spec_json: str, key: CellKey) -> xr.Dataset:

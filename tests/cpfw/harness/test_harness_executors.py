@@ -7,7 +7,7 @@ import pytest
 
 import cpfw
 from cpfw.harness import cell_keys, load_spec
-from cpfw.harness.executors import THREAD_LIMITS, process_pool, worker_env
+from cpfw.harness.executors import THREAD_LIMITS, process_pool, thread_limits_here, worker_env
 
 SPEC = {
     "seed": 11,
@@ -55,20 +55,12 @@ def test_workers_get_thread_limits_before_numpy():
     pool = process_pool(1)
     try:
         with worker_env():
-            fut = pool.submit(_worker_limits)
+            fut = pool.submit(thread_limits_here)  # importable in the worker
         env, numba_threads = fut.result(timeout=60)
     finally:
         pool.shutdown()
     assert env == THREAD_LIMITS
     assert numba_threads == 1  # numba read NUMBA_NUM_THREADS=1 at its import in the worker
-
-
-def _worker_limits():
-    import os
-
-    import numba
-
-    return {k: os.environ.get(k) for k in THREAD_LIMITS}, numba.config.NUMBA_NUM_THREADS
 
 
 def test_dask_local_cluster_equals_serial(serial):

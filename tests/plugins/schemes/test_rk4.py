@@ -45,11 +45,14 @@ def test_lorenz96_without_noise_matches_a_fine_reference():
     ).y[:, -1]  # fmt: skip
     rng = np.random.default_rng(0)
     rk4 = cpfw.make_kernel("rk4", m).propagate(x0, 0.0, 1.0, rng)[0]
-    # RK4's global error C h^4 with C ~ 3e3 on Lorenz-96 (|x| ~ 8): 3e-5 at h = 0.01
-    assert np.abs(rk4 - ref).max() < 1e-4
-    # halving h divides the error by about 2^4 (at least 10)
     rk4_fine = cpfw.make_kernel("rk4", l96_deterministic(0.005)).propagate(x0, 0.0, 1.0, rng)[0]
-    assert np.abs(rk4_fine - ref).max() < np.abs(rk4 - ref).max() / 10
+    err, err_fine = np.abs(rk4 - ref).max(), np.abs(rk4_fine - ref).max()
+    # global error C h^4: halving h divides it by about 2^4 (at least 10) ...
+    assert err_fine < err / 10
+    # ... and the Richardson estimate |rk4(h) - rk4(h/2)| 16/15 predicts it (within 2x)
+    richardson = np.abs(rk4 - rk4_fine).max() * 16 / 15
+    assert richardson / 2 < err < 2 * richardson
+    assert err < 1e-3  # a small error at h = 0.01 (C ~ 1e4 at most on this trajectory)
     # Euler at the same step is far off: the comparison can tell the schemes apart
     em = cpfw.make_kernel("euler_maruyama", m).propagate(x0, 0.0, 1.0, rng)[0]
     assert np.abs(em - ref).max() > 1e-2

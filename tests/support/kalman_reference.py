@@ -1,6 +1,7 @@
 """The reference every filter test compares against: filterpy's KalmanFilter on a linear model.
 
-Importable from any test (pyproject's pytest ``pythonpath`` puts tests/ on sys.path).
+Importable from any test: pyproject's pytest ``pythonpath`` puts tests/support on sys.path
+(not tests/ itself, whose cpfw/ folder would shadow the package).
 """
 
 from __future__ import annotations
