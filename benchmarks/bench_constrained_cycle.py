@@ -11,8 +11,11 @@ same data; the time per cycle is the best of ``--repeat`` runs. Target (issue 4)
 
 The barrier needs H x and H^T r for every particle at every step: two (N x d_x) by (d_x x d_y)
 matrix products per step (H is dense: I + V with V ~ N(0, sigma_v^2)), 2 N d_x d_y flops-pairs per
-step against about 4 N d_x for the Lorenz-96 drift, so the ratio grows with d_x. The last column
-is the opt-in approximation ``Barrier(h_drop=0.01)``: the barrier drift uses only the selection
+step against about 4 N d_x for the Lorenz-96 drift, so the ratio grows with d_x. The "barrier
+CPF" column is the default ``Barrier()`` (precision="auto": for this H the mixed kernel, H = D + E
+with D the selection kept exact in double and the two E products in float32, twice the GEMM
+throughput); "double CPF" is ``Barrier(precision="double")``, both products in double. The last
+column is the opt-in approximation ``Barrier(h_drop=0.01)``: the barrier drift uses only the selection
 rows of H (entries <= 0.01 dropped; sets, ``inside`` and weights keep the exact H), run by the
 O(nnz) CSR kernel.
 """
@@ -52,20 +55,23 @@ def main() -> None:
     )
     print(
         f"{'d_x':>5} {'d_y':>5} {'bootstrap ms':>13} {'barrier CPF ms':>15} {'ratio':>6} "
-        f"{'h_drop CPF ms':>14} {'ratio':>6}"
+        f"{'double CPF ms':>14} {'ratio':>6} {'h_drop CPF ms':>14} {'ratio':>6}"
     )
+    double = cpfw.make_constraint("barrier", precision="double")
+    sparse = cpfw.make_constraint("barrier", h_drop=0.01)
     warm = cpfw.make_model("lorenz96", d_x=8, n_obs=2, rng=0)
-    for c in ("barrier", cpfw.make_constraint("barrier", h_drop=0.01)):  # compile / load caches
+    for c in ("barrier", double, sparse):  # compile / load caches
         per_cycle(warm, cpfw.simulate(warm, rng=0), c, 0, 1)
     for d in (50, 100, 200, 400):
         m = cpfw.make_model("lorenz96", d_x=d, n_obs=args.cycles, rng=0)
         data = cpfw.simulate(m, rng=1)
         t_b = per_cycle(m, data, None, 2, args.repeat)
         t_c = per_cycle(m, data, "barrier", 2, args.repeat)
-        t_s = per_cycle(m, data, cpfw.make_constraint("barrier", h_drop=0.01), 2, args.repeat)
+        t_d = per_cycle(m, data, double, 2, args.repeat)
+        t_s = per_cycle(m, data, sparse, 2, args.repeat)
         print(
             f"{d:5d} {m.d_y:5d} {1e3 * t_b:13.2f} {1e3 * t_c:15.2f} {t_c / t_b:6.2f} "
-            f"{1e3 * t_s:14.2f} {t_s / t_b:6.2f}"
+            f"{1e3 * t_d:14.2f} {t_d / t_b:6.2f} {1e3 * t_s:14.2f} {t_s / t_b:6.2f}"
         )
     print("target: ratio <= 2.5 at d_x = 400")
 

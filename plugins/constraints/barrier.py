@@ -43,6 +43,9 @@ from cpfw.validation import check_nonnegative, check_positive
 from .base import ConstraintBase
 from .sets import ConstraintSet, LikelihoodFamily, LikelihoodSet
 
+#: Arithmetic of a fused barrier kernel (Barrier ``precision``).
+PRECISIONS = ("auto", "double", "mixed")
+
 __all__ = ["Barrier", "BarrierKernel", "GuidedBarrierKernel", "sst_times", "st_times"]
 
 
@@ -107,6 +110,18 @@ class Barrier(ConstraintBase):
         An explicit approximation of the constrained model for speed: with the paper's
         H = rows of (I + V), sigma_v = 5e-4, h_drop = 0.01 leaves the selection rows, and the fused
         Lorenz-96 kernel then costs O(d_y) instead of O(d_x d_y) per particle-step.
+    precision : "auto" (default), "double" or "mixed"
+        Arithmetic of a fused kernel's ``propagate_barrier`` for a dense H (Lorenz-96; no effect
+        on the generic path or the CSR kernel). "double": two double products with H per EM
+        step. "mixed": H = D + E, D the largest entry of each row (kept exact: O(d_y) gathers and
+        scatters in double), E the rest, whose products E x and E^T R run in float32 (twice the
+        GEMM throughput); everything else stays double. The float32 error in r = c - H x is at
+        most (d_x + 2) eps_32 (|E| |x|)_o, eps_32 = 2^-24, likewise (d_y + 2) eps_32 (|E|^T |R|)
+        in the drift: for the paper's H = rows of (I + V), sigma_v = 5e-4 (|E x| ~ 0.05) about
+        1e-8 typically and 1e-5 at worst in r, far below the Euler-Maruyama error and below the
+        spread the stiff switch (k = 100, mu = 50) already gives any two orderings of the double
+        sums (~2e-4 on paths). "auto": mixed when every row has a dominant entry,
+        max|E| <= 1e-2 min|D| (true for that H), else double.
     """
 
     def __init__(
@@ -121,6 +136,7 @@ class Barrier(ConstraintBase):
         as_proposal: bool = False,
         fused: bool = True,
         h_drop: float = 0.0,
+        precision: str = "auto",
     ):
         self.mu = check_nonnegative("mu", mu)
         self.h_drop = check_nonnegative("h_drop", h_drop)
@@ -128,6 +144,9 @@ class Barrier(ConstraintBase):
         for name, val in (("as_proposal", as_proposal), ("fused", fused)):
             if not isinstance(val, bool):
                 raise ParameterError(name, f"must be True or False, got {val!r}")
+        if precision not in PRECISIONS:
+            raise ParameterError("precision", f"must be one of {PRECISIONS}, got {precision!r}")
+        self.precision = precision
         self.as_proposal = as_proposal
         self.fused = fused
         if as_proposal:
@@ -135,7 +154,12 @@ class Barrier(ConstraintBase):
         super().__init__(p=p, prior_side=prior_side, prior_box=prior_box, region=region)
         self.name = "barrier_proposal" if as_proposal else "barrier"
         self.params.update(
-            mu=self.mu, k=self.k, as_proposal=as_proposal, fused=fused, h_drop=self.h_drop
+            mu=self.mu,
+            k=self.k,
+            as_proposal=as_proposal,
+            fused=fused,
+            h_drop=self.h_drop,
+            precision=precision,
         )
 
     def constrain(self, kernel: Kernel, model: Model) -> BarrierKernel:
@@ -247,6 +271,7 @@ class BarrierKernel:
                 mu=b.mu,
                 k=b.k,
                 p=cset.bound,
+                precision=b.precision,
             )
         u = self.drift(cset, c_start if moving else None, window.t0, window.t1)
         return self.kernel.propagate(x, window.t0, window.t1, rng, extra_drift=u)

@@ -144,6 +144,96 @@ def l96_barrier_window(x, n_steps, h, F, sigma, H, w, c0, c1, coef, k, p, rng, n
 
 
 @njit(cache=True)
+def l96_barrier_window_mixed(
+    x, n_steps, h, F, sigma, col, dval, E32, ET32, w, c0, c1, coef, k, p, rng, noise
+):
+    """:func:`l96_barrier_window` with H = D + E split, the E products in float32.
+
+    D keeps one entry per row, ``dval[o]`` at column ``col[o]``; E (``E32`` (d_o, d), ``ET32``
+    its transpose, float32, zero at the D entries) is the rest. Per step, in double except the
+    two float32 matrix products over all particles:
+
+        r = c - D x - E x,   J = 1/2 sum_o w_o r_o^2,   R = coef expit(k (J - p)) W r,
+        u = D^T R + E^T R,
+
+    D x and D^T R as O(d_o) gathers/scatters. Same step-major loop and draw order (step,
+    particle, component) as :func:`l96_barrier_window`; the error of the float32 products is
+    bounded in the Barrier docstring (``precision``).
+    """
+    n, d = x.shape
+    d_o = col.size
+    X32 = np.empty((n, d), dtype=np.float32)
+    Q = np.empty((n, d_o), dtype=np.float32)
+    R32 = np.empty((n, d_o), dtype=np.float32)
+    U = np.empty((n, d), dtype=np.float32)
+    Rd = np.empty((n, d_o))
+    c = np.empty(d_o)
+    buf = np.empty(d + 3)
+    u = np.empty(d)
+    sq = sigma * np.sqrt(h)
+    for i in range(n):
+        for m in range(d):
+            X32[i, m] = x[i, m]
+    for j in range(n_steps):
+        s = j / n_steps
+        for o in range(d_o):
+            c[o] = c0[o] + s * (c1[o] - c0[o])
+        np.dot(X32, ET32, Q)
+        for i in range(n):
+            J = 0.0
+            for o in range(d_o):
+                r = c[o] - dval[o] * x[i, col[o]] - np.float64(Q[i, o])
+                wr = w[o] * r
+                J += r * wr
+                Rd[i, o] = wr
+            z = coef * _expit(k * (0.5 * J - p))
+            for o in range(d_o):
+                v = z * Rd[i, o]
+                Rd[i, o] = v
+                R32[i, o] = v
+        np.dot(R32, E32, U)
+        for i in range(n):
+            buf[2 : d + 2] = x[i]
+            _fill_halo(buf, d)
+            for m in range(d):  # vectorised: drift plus E^T R, then the D^T R scatter
+                u[m] = buf[m + 1] * (buf[m + 3] - buf[m]) - buf[m + 2] + F + np.float64(U[i, m])
+            for o in range(d_o):
+                u[col[o]] += dval[o] * Rd[i, o]
+            if noise:
+                for m in range(d):
+                    u[m] = buf[m + 2] + h * u[m] + sq * rng.standard_normal()
+            else:
+                for m in range(d):
+                    u[m] = buf[m + 2] + h * u[m]
+            for m in range(d):
+                x[i, m] = u[m]
+                X32[i, m] = u[m]
+
+
+@njit(cache=True)
+def l96_barrier_drift_mixed(x, F, col, dval, E32, ET32, w, c, coef, k, p):
+    """:func:`l96_barrier_drift` by the split of :func:`l96_barrier_window_mixed`; for tests."""
+    n, d = x.shape
+    d_o = col.size
+    Q = np.dot(x.astype(np.float32), ET32)
+    R = np.empty((n, d_o))
+    for i in range(n):
+        J = 0.0
+        for o in range(d_o):
+            r = c[o] - dval[o] * x[i, col[o]] - np.float64(Q[i, o])
+            R[i, o] = w[o] * r
+            J += r * R[i, o]
+        z = coef * _expit(k * (0.5 * J - p))
+        for o in range(d_o):
+            R[i, o] *= z
+    U = np.dot(R.astype(np.float32), E32).astype(np.float64)
+    for i in range(n):
+        for o in range(d_o):
+            U[i, col[o]] += dval[o] * R[i, o]
+    return l96_drift_numba(x, F) + U
+
+
+@njit(cache=True)
 def l96_barrier_window_csr(
     x, n_steps, h, F, sigma, indptr, indices, data, w, c0, c1, coef, k, p, rng, noise
 ):

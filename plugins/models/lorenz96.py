@@ -18,12 +18,48 @@ from cpfw.protocols import ExtraDrift, PluginSpec
 from cpfw.rng import RngLike, as_generator
 from cpfw.validation import check_int, check_nonnegative, check_positive, check_vector
 
-from ._lorenz96_numba import l96_barrier_window, l96_barrier_window_csr, l96_em_window
+from ._lorenz96_numba import (
+    l96_barrier_window,
+    l96_barrier_window_csr,
+    l96_barrier_window_mixed,
+    l96_em_window,
+)
+
+PRECISIONS = ("auto", "double", "mixed")
+#: "auto" takes the mixed path when max|E| <= DOMINANCE * min|D| (see :func:`split_dominant`).
+DOMINANCE = 1e-2
 
 
 def l96_drift(x: np.ndarray, F: float) -> np.ndarray:
     """Lorenz-96 drift with np.roll, for a batch (N, d_x) (the numpy reference)."""
     return (np.roll(x, -1, axis=-1) - np.roll(x, 2, axis=-1)) * np.roll(x, 1, axis=-1) - x + F
+
+
+def split_dominant(H: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """H = D + E with D the largest |H_oj| of each row o (the selection of H = rows of I + V).
+
+    Returns ``col`` (d_o,) int64, ``dval`` (d_o,) = H[o, col[o]], ``E`` (d_o, d_x) = H with those
+    entries zeroed, and ``dominant``: every row has such an entry, max|E| <= DOMINANCE min|D|
+    (the condition under which ``precision="auto"`` takes the mixed path).
+    """
+    H = np.asarray(H, dtype=np.float64)
+    rows = np.arange(H.shape[0])
+    col = np.argmax(np.abs(H), axis=1).astype(np.int64)
+    dval = H[rows, col].copy()
+    E = H.copy()
+    E[rows, col] = 0.0
+    dmin = np.abs(dval).min() if dval.size else 0.0
+    dominant = bool(dmin > 0 and np.abs(E).max(initial=0.0) <= DOMINANCE * dmin)
+    return col, dval, E, dominant
+
+
+def resolve_precision(precision: str, H: np.ndarray) -> str:
+    """The kernel for ``precision`` in PRECISIONS: "double" or "mixed" ("auto": mixed iff dominant)."""
+    if precision not in PRECISIONS:
+        raise ParameterError("precision", f"must be one of {PRECISIONS}, got {precision!r}")
+    if precision == "auto":
+        return "mixed" if split_dominant(H)[3] else "double"
+    return precision
 
 
 class Lorenz96(SDEModel):
@@ -220,6 +256,7 @@ class Lorenz96EulerMaruyama:
         k: float,
         p: float,
         noise: bool = True,
+        precision: str = "double",
     ) -> np.ndarray:
         """EM with the moving-centre barrier drift, fused (the ``barrier`` constraint's fast path).
 
@@ -229,7 +266,12 @@ class Lorenz96EulerMaruyama:
         ``H`` (d_o, d_x), ``w`` (d_o,) the diagonal of R_oo^{-1}. Returns the states at t1.
         A dense H runs step-major with two BLAS products per step; an H with < 10% nonzeros (e.g.
         the selection rows of the barrier's ``h_drop`` option) runs the O(nnz) CSR kernel.
+        Otherwise ``precision`` ("double", "mixed" or "auto", see :func:`resolve_precision`)
+        picks the all-double kernel or the split H = D + E with the E products in float32
+        (:func:`split_dominant`; error bound in the Barrier docstring).
         """
+        if precision not in PRECISIONS:
+            raise ParameterError("precision", f"must be one of {PRECISIONS}, got {precision!r}")
         m = self.model
         J = m.n_steps(t0, t1)
         out = np.array(x, dtype=np.float64, order="C", copy=True)
@@ -248,6 +290,29 @@ class Lorenz96EulerMaruyama:
                 indptr,
                 cols.astype(np.int64),
                 np.ascontiguousarray(H[rows, cols]),
+                np.ascontiguousarray(w, dtype=np.float64),
+                np.ascontiguousarray(c_start, dtype=np.float64),
+                np.ascontiguousarray(c_end, dtype=np.float64),
+                float(mu) * m.sigma_x**2,
+                float(k),
+                float(p),
+                rng,
+                bool(noise and m.sigma_x > 0),
+            )
+            return out
+        split = None if precision == "double" else split_dominant(H)
+        if split is not None and (precision == "mixed" or split[3]):
+            col, dval, E, _ = split
+            l96_barrier_window_mixed(
+                out,
+                J,
+                (t1 - t0) / J,
+                m.F,
+                m.sigma_x,
+                col,
+                dval,
+                E.astype(np.float32),
+                np.ascontiguousarray(E.T, dtype=np.float32),
                 np.ascontiguousarray(w, dtype=np.float64),
                 np.ascontiguousarray(c_start, dtype=np.float64),
                 np.ascontiguousarray(c_end, dtype=np.float64),
