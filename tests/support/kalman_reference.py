@@ -51,3 +51,28 @@ def kalman_reference(model, ys: np.ndarray, transition: Callable | None = None) 
     return KalmanResult(
         np.array(means), cov, np.diagonal(cov, axis1=1, axis2=2).copy(), np.array(ll)
     )
+
+
+def replicate_standard_errors(
+    run: Callable[[int], tuple[np.ndarray, np.ndarray]],
+    mean: np.ndarray,
+    cov: np.ndarray,
+    n_small: int,
+    n_target: int,
+    reps: int = 100,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Monte Carlo standard errors of a filter's means and covariances at ensemble size ``n_target``.
+
+    ``run(seed)`` runs the filter with ``n_small`` members and returns its means (M, d) and
+    covariances (M, d, d). The RMS error about the reference (``mean``, ``cov``) over ``reps``
+    independent seeds, scaled by sqrt(n_small / n_target), is the standard error at n_target:
+    ensemble errors are O(N^-1/2) (CLT), and any O(1/N) bias at n_small only makes the bound
+    conservative. With 100 replicates the standard errors themselves are known to about 7 %.
+    """
+    ex = np.empty((reps,) + mean.shape)
+    ec = np.empty((reps,) + cov.shape)
+    for r in range(reps):
+        xs, Ps = run(10_000 + r)
+        ex[r], ec[r] = xs - mean, Ps - cov
+    scale = np.sqrt(n_small / n_target)
+    return scale * np.sqrt(np.mean(ex**2, axis=0)), scale * np.sqrt(np.mean(ec**2, axis=0))

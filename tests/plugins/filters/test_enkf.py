@@ -7,7 +7,7 @@ import copy
 
 import numpy as np
 import pytest
-from kalman_reference import kalman_reference
+from kalman_reference import kalman_reference, replicate_standard_errors
 
 import cpfw
 from cpfw.errors import ParameterError
@@ -39,26 +39,23 @@ def run_stepwise(f, z):
     return np.array(xs), np.array(Ps)
 
 
-def standardised_errors(xs, Ps, xk, Pk, N):
-    """Errors of the ensemble mean and covariance in units of their Monte Carlo standard error.
-
-    The members' sampling error of a mean has variance P/N; the stochastic forecast (and, for the
-    EnKF, the perturbed observations and the gain's sampling error) add about as much, so the
-    standard error used is sqrt(2 P_ii / N). For a covariance entry the Gaussian sampling variance
-    is (P_ii P_jj + P_ij^2) / N, doubled likewise.
-    """
-    D = np.diagonal(Pk, axis1=1, axis2=2)
-    e = (xs - xk) / np.sqrt(2.0 * D / N)
-    se_cov = np.sqrt(2.0 * (D[:, :, None] * D[:, None, :] + Pk**2) / N)
-    return e, (Ps - Pk) / se_cov
+def standardised_errors(name, m, z, xs, Ps, xk, Pk, N):
+    """Errors of the N-member means and covariances in units of their Monte Carlo standard error,
+    estimated from 100 independent runs at N = 200 (tests/support: CLT scaling N^-1/2)."""
+    sx, sP = replicate_standard_errors(
+        lambda seed: run_stepwise(cpfw.make_filter(name, m, N=200, rng=seed), z), xk, Pk, 200, N
+    )
+    return (xs - xk) / sx, (Ps - Pk) / sP
 
 
 def assert_matches_kalman(e, v):
-    """Time-averaged RMS within 2 standard errors, no single entry beyond 4.5."""
-    assert np.sqrt(np.mean(e**2)) < 2.0, np.sqrt(np.mean(e**2))
+    """No entry beyond 4.5 standard errors (Bonferroni over the ~180 entries at family-wise 0.1 %)
+    and an RMS near 1 (< 1.5: the RMS of 180 standard normals is 1 +- 0.05, the standard errors
+    are estimated to about 7 %)."""
     assert np.abs(e).max() < 4.5, np.abs(e).max()
-    assert np.sqrt(np.mean(v**2)) < 2.0, np.sqrt(np.mean(v**2))
+    assert np.sqrt(np.mean(e**2)) < 1.5, np.sqrt(np.mean(e**2))
     assert np.abs(v).max() < 4.5, np.abs(v).max()
+    assert np.sqrt(np.mean(v**2)) < 1.5, np.sqrt(np.mean(v**2))
 
 
 def exact_ensemble(mean, P, N, rng):
@@ -78,7 +75,7 @@ def test_enkf_matches_kalman_filter_within_monte_carlo_error():
     z = cpfw.simulate(m, rng=1)["y"].values[1:]
     xk, Pk = kalman(m, z)
     xs, Ps = run_stepwise(cpfw.make_filter("enkf", m, N=N_MC, rng=2), z)
-    e, v = standardised_errors(xs, Ps, xk, Pk, N_MC)
+    e, v = standardised_errors("enkf", m, z, xs, Ps, xk, Pk, N_MC)
     assert_matches_kalman(e, v)
     # the test can fail: a filter that ignores the observations is far outside it
     xs0, Ps0 = [], []
@@ -88,8 +85,9 @@ def test_enkf_matches_kalman_filter_within_monte_carlo_error():
         f.update(None)
         xs0.append(f.x)
         Ps0.append(f.P)
-    e0, _ = standardised_errors(np.array(xs0), np.array(Ps0), xk, Pk, N_MC)
-    assert np.abs(e0).max() > 10
+    assert (
+        np.abs((np.array(xs0) - xk) / np.sqrt(np.diagonal(Pk, axis1=1, axis2=2) / N_MC)).max() > 10
+    )
 
 
 def test_enkf_with_missing_components_matches_kalman():
@@ -102,7 +100,7 @@ def test_enkf_with_missing_components_matches_kalman():
     z[5] = np.nan  # no observation at all at t_6
     xk, Pk = kalman(m, z)
     xs, Ps = run_stepwise(cpfw.make_filter("enkf", m, N=N_MC, rng=4), z)
-    assert_matches_kalman(*standardised_errors(xs, Ps, xk, Pk, N_MC))
+    assert_matches_kalman(*standardised_errors("enkf", m, z, xs, Ps, xk, Pk, N_MC))
 
 
 def test_enkf_update_is_the_perturbed_observation_kalman_update():

@@ -8,6 +8,7 @@ import pytest
 from cpfw_plugins.filters._enkf_analysis import ObsNoise, etkf_analysis
 from cpfw_plugins.filters._ensemble_base import random_rotation
 from filterpy.kalman import KalmanFilter
+from kalman_reference import kalman_reference, replicate_standard_errors
 
 import cpfw
 
@@ -99,23 +100,25 @@ def test_eigen_and_svd_paths_agree():
 def test_etkf_matches_kalman_filter_within_monte_carlo_error():
     m = cpfw.make_model("linear_gaussian", n_obs=30, H=[[1.0, 0.5]], R=[[0.1]], P0=np.eye(2), rng=0)
     z = cpfw.simulate(m, rng=1)["y"].values[1:]
-    kf = KalmanFilter(dim_x=2, dim_z=1)
-    kf.x, kf.P, kf.H, kf.R = m.m0.copy(), m.P0.copy(), m.H, m.R
-    f = cpfw.make_filter("etkf", m, N=N_MC, rng=2)
-    e, v = [], []
-    for n, zn in enumerate(z):
-        kf.F, kf.Q = m.transition(m.times[n], m.times[n + 1])
-        kf.predict()
-        kf.update(zn)
-        f.predict(zn)
-        f.update(zn)
-        D = np.diag(kf.P)
-        # MC standard errors sqrt(2 P / N) and sqrt(2 (P_ii P_jj + P_ij^2) / N); see test_enkf.py
-        e.append((f.x - kf.x) / np.sqrt(2 * D / N_MC))
-        v.append((f.P - kf.P) / np.sqrt(2 * (np.outer(D, D) + kf.P**2) / N_MC))
-    e, v = np.array(e), np.array(v)
-    assert np.sqrt(np.mean(e**2)) < 2.0 and np.abs(e).max() < 4.5
-    assert np.sqrt(np.mean(v**2)) < 2.0 and np.abs(v).max() < 4.5
+    k = kalman_reference(m, z)
+
+    def run(N, seed):
+        f = cpfw.make_filter("etkf", m, N=N, rng=seed)
+        xs, Ps = [], []
+        for zn in z:
+            f.predict(zn)
+            f.update(zn)
+            xs.append(np.array(f.x))
+            Ps.append(np.array(f.P))
+        return np.array(xs), np.array(Ps)
+
+    # standard errors from 100 runs at N = 200, scaled by sqrt(200 / N) (tests/support)
+    sx, sP = replicate_standard_errors(lambda s: run(200, s), k.mean, k.cov, 200, N_MC)
+    xs, Ps = run(N_MC, 2)
+    e, v = (xs - k.mean) / sx, (Ps - k.cov) / sP
+    # Bonferroni over ~180 entries at family-wise 0.1 %; RMS of standardised errors near 1
+    assert np.abs(e).max() < 4.5 and np.sqrt(np.mean(e**2)) < 1.5
+    assert np.abs(v).max() < 4.5 and np.sqrt(np.mean(v**2)) < 1.5
 
 
 def test_inflation_scales_the_analysis_anomalies():
