@@ -4,7 +4,7 @@ Kalman filter on the linear model."""
 from __future__ import annotations
 
 import numpy as np
-from kalman_reference import kalman_reference
+from kalman_reference import kalman_reference, replicate_standard_errors
 
 import cpfw
 
@@ -40,25 +40,27 @@ def run(f, z):
 
 
 def test_filterpy_enkf_and_enkf_agree_in_distribution():
-    """Both within Monte Carlo error of the Kalman filter (standard errors sqrt(2 P / N), see
-    test_enkf.py), and their difference within that of two independent runs (sqrt(4 P / N))."""
+    """Both within Monte Carlo error of the Kalman filter, and their difference within that of two
+    independent runs (sqrt(2) x). The standard errors are enkf's, estimated from 100 runs at
+    N = 200 and scaled by sqrt(200 / N) (tests/support): the hypothesis under test is that the
+    adapter draws from the same distribution as enkf."""
     m = linear_model()
     z = cpfw.simulate(m, rng=1)["y"].values[1:].copy()
     z[::4, 1] = np.nan  # missing components go through both
     xk, Pk = kalman(m, z)
-    D = np.diagonal(Pk, axis1=1, axis2=2)
-    se_x = np.sqrt(2 * D / N_MC)
-    se_P = np.sqrt(2 * (D[:, :, None] * D[:, None, :] + Pk**2) / N_MC)
+    se_x, se_P = replicate_standard_errors(
+        lambda seed: run(cpfw.make_filter("enkf", m, N=200, rng=seed), z), xk, Pk, 200, N_MC
+    )
     xa, Pa = run(cpfw.make_filter("filterpy_enkf", m, N=N_MC, rng=2), z)
     xb, Pb = run(cpfw.make_filter("enkf", m, N=N_MC, rng=3), z)
     for x, P in ((xa, Pa), (xb, Pb)):
         e, v = (x - xk) / se_x, (P - Pk) / se_P
-        assert np.sqrt(np.mean(e**2)) < 2.0 and np.abs(e).max() < 4.5
-        assert np.sqrt(np.mean(v**2)) < 2.0 and np.abs(v).max() < 4.5
+        assert np.sqrt(np.mean(e**2)) < 1.5 and np.abs(e).max() < 4.5
+        assert np.sqrt(np.mean(v**2)) < 1.5 and np.abs(v).max() < 4.5
     e = (xa - xb) / (np.sqrt(2) * se_x)
     v = (Pa - Pb) / (np.sqrt(2) * se_P)
-    assert np.sqrt(np.mean(e**2)) < 2.0 and np.abs(e).max() < 4.5
-    assert np.sqrt(np.mean(v**2)) < 2.0 and np.abs(v).max() < 4.5
+    assert np.sqrt(np.mean(e**2)) < 1.5 and np.abs(e).max() < 4.5
+    assert np.sqrt(np.mean(v**2)) < 1.5 and np.abs(v).max() < 4.5
 
 
 def test_adapter_is_reproducible_and_leaves_the_global_rng_alone():
