@@ -53,12 +53,23 @@ def split_dominant(H: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, b
     return col, dval, E, dominant
 
 
+#: Smallest H (d_o x d_x entries) for which "auto" takes the mixed kernel: below it the float32
+#: conversions cost more than the faster products save (measured crossover on 2 cores, N = 100:
+#: 37,500 entries double 45.6 vs mixed 48.6 ms a cycle; 54,000 entries 61.2 vs 49.8 ms).
+MIXED_MIN_SIZE = 45_000
+
+
 def resolve_precision(precision: str, H: np.ndarray) -> str:
-    """The kernel for ``precision`` in PRECISIONS: "double" or "mixed" ("auto": mixed iff dominant)."""
+    """The kernel for ``precision`` in PRECISIONS: "double" or "mixed".
+
+    "auto" is mixed when H has a dominant entry per row (:func:`split_dominant`) and at least
+    MIXED_MIN_SIZE entries, where mixed is the faster; else double.
+    """
     if precision not in PRECISIONS:
         raise ParameterError("precision", f"must be one of {PRECISIONS}, got {precision!r}")
     if precision == "auto":
-        return "mixed" if split_dominant(H)[3] else "double"
+        big = np.size(H) >= MIXED_MIN_SIZE
+        return "mixed" if big and split_dominant(H)[3] else "double"
     return precision
 
 
@@ -220,6 +231,7 @@ class Lorenz96EulerMaruyama:
 
     def __init__(self, model: Lorenz96):
         self.model = model
+        self._operators: dict[tuple[int, str], tuple[np.ndarray, tuple]] = {}
 
     def propagate(
         self,
@@ -275,61 +287,8 @@ class Lorenz96EulerMaruyama:
         m = self.model
         J = m.n_steps(t0, t1)
         out = np.array(x, dtype=np.float64, order="C", copy=True)
-        H = np.asarray(H, dtype=np.float64)
-        nz = H != 0
-        if nz.mean() < 0.1:  # sparse H (e.g. a selection): the O(nnz) CSR kernel
-            rows, cols = np.nonzero(nz)
-            indptr = np.zeros(H.shape[0] + 1, dtype=np.int64)
-            np.cumsum(np.bincount(rows, minlength=H.shape[0]), out=indptr[1:])
-            l96_barrier_window_csr(
-                out,
-                J,
-                (t1 - t0) / J,
-                m.F,
-                m.sigma_x,
-                indptr,
-                cols.astype(np.int64),
-                np.ascontiguousarray(H[rows, cols]),
-                np.ascontiguousarray(w, dtype=np.float64),
-                np.ascontiguousarray(c_start, dtype=np.float64),
-                np.ascontiguousarray(c_end, dtype=np.float64),
-                float(mu) * m.sigma_x**2,
-                float(k),
-                float(p),
-                rng,
-                bool(noise and m.sigma_x > 0),
-            )
-            return out
-        split = None if precision == "double" else split_dominant(H)
-        if split is not None and (precision == "mixed" or split[3]):
-            col, dval, E, _ = split
-            l96_barrier_window_mixed(
-                out,
-                J,
-                (t1 - t0) / J,
-                m.F,
-                m.sigma_x,
-                col,
-                dval,
-                E.astype(np.float32),
-                np.ascontiguousarray(E.T, dtype=np.float32),
-                np.ascontiguousarray(w, dtype=np.float64),
-                np.ascontiguousarray(c_start, dtype=np.float64),
-                np.ascontiguousarray(c_end, dtype=np.float64),
-                float(mu) * m.sigma_x**2,
-                float(k),
-                float(p),
-                rng,
-                bool(noise and m.sigma_x > 0),
-            )
-            return out
-        l96_barrier_window(
-            out,
-            J,
-            (t1 - t0) / J,
-            m.F,
-            m.sigma_x,
-            np.ascontiguousarray(H, dtype=np.float64),
+        kind, ops = self._barrier_operator(H, precision)
+        tail = (
             np.ascontiguousarray(w, dtype=np.float64),
             np.ascontiguousarray(c_start, dtype=np.float64),
             np.ascontiguousarray(c_end, dtype=np.float64),
@@ -339,7 +298,47 @@ class Lorenz96EulerMaruyama:
             rng,
             bool(noise and m.sigma_x > 0),
         )
+        window = {
+            "csr": l96_barrier_window_csr,
+            "mixed": l96_barrier_window_mixed,
+            "double": l96_barrier_window,
+        }[kind]
+        window(out, J, (t1 - t0) / J, m.F, m.sigma_x, *ops, *tail)
         return out
+
+    def _barrier_operator(self, H: np.ndarray, precision: str) -> tuple[str, tuple]:
+        """The kernel kind and the prepared form of H, cached per H object and precision.
+
+        A sparse H (< 10% nonzeros, e.g. the selection rows of the ``h_drop`` option) gives the
+        O(nnz) CSR kernel's (indptr, indices, data); otherwise "mixed" gives the split H = D + E
+        (col, dval, E, E^T in float32) when ``precision`` asks for it (see
+        :func:`resolve_precision` for "auto"), and "double" the contiguous H. A constraint passes the same H
+        object every window with the same observed components, so this runs once per pattern.
+        """
+        key = (id(H), precision)
+        got = self._operators.get(key)
+        if got is not None and got[0] is H:  # the array itself is held, so its id is not reused
+            return got[1]
+        Hd = np.asarray(H, dtype=np.float64)
+        nz = Hd != 0
+        if nz.mean() < 0.1:
+            rows, cols = np.nonzero(nz)
+            indptr = np.zeros(Hd.shape[0] + 1, dtype=np.int64)
+            np.cumsum(np.bincount(rows, minlength=Hd.shape[0]), out=indptr[1:])
+            prepared = (
+                "csr",
+                (indptr, cols.astype(np.int64), np.ascontiguousarray(Hd[rows, cols])),
+            )
+        elif resolve_precision(precision, Hd) == "mixed":
+            col, dval, E, _ = split_dominant(Hd)
+            E32 = (E.astype(np.float32), np.ascontiguousarray(E.T, dtype=np.float32))
+            prepared = ("mixed", (col, dval, *E32))
+        else:
+            prepared = ("double", (np.ascontiguousarray(Hd),))
+        if len(self._operators) >= 64:
+            self._operators.clear()
+        self._operators[key] = (H, prepared)
+        return prepared
 
 
 @hookimpl

@@ -11,7 +11,12 @@ import numpy as np
 import pytest
 from cpfw_plugins.constraints.barrier import Barrier
 from cpfw_plugins.models._lorenz96_numba import l96_barrier_drift_mixed
-from cpfw_plugins.models.lorenz96 import l96_drift, resolve_precision, split_dominant
+from cpfw_plugins.models.lorenz96 import (
+    MIXED_MIN_SIZE,
+    l96_drift,
+    resolve_precision,
+    split_dominant,
+)
 from scipy.special import expit
 
 import cpfw
@@ -38,7 +43,10 @@ def test_split_and_auto_choice(setup):
     col, dval, E, dominant = split_dominant(model.H)
     assert dominant and np.array_equal(col, model.observed)  # H = rows of I + V: D = selection
     np.testing.assert_array_equal(E + np.eye(model.d_x)[model.observed] * dval[:, None], model.H)
-    assert resolve_precision("auto", model.H) == "mixed"
+    # "auto": mixed only where it is the faster, for a dominant H of >= MIXED_MIN_SIZE entries
+    assert resolve_precision("auto", model.H) == "double"  # 24 x 40: too small
+    big = cpfw.make_model("lorenz96", d_x=400, n_obs=1, spinup=0, x0=np.zeros(400), rng=0).H
+    assert big.size >= MIXED_MIN_SIZE and resolve_precision("auto", big) == "mixed"
     assert resolve_precision("double", model.H) == "double"
     dense = np.random.default_rng(0).normal(size=model.H.shape)  # no dominant entry per row
     assert not split_dominant(dense)[3] and resolve_precision("auto", dense) == "double"
@@ -109,7 +117,7 @@ def test_noise_off_mixed_path_close_to_double(setup):
         p=bar.p,
         noise=False,
     )
-    mixed = fused.propagate_barrier(x, 0.1, 0.2, np.random.default_rng(0), precision="auto", **kw)
+    mixed = fused.propagate_barrier(x, 0.1, 0.2, np.random.default_rng(0), precision="mixed", **kw)
     double = fused.propagate_barrier(x, 0.1, 0.2, np.random.default_rng(0), **kw)
     u = bar.constrain(generic, model).drift(lset, window.y_prev, 0.1, 0.2)
     ref = generic.propagate(x, 0.1, 0.2, np.random.default_rng(0), extra_drift=u, noise=False)
@@ -125,7 +133,7 @@ def test_noise_on_mixed_same_law_as_double(setup):
     N = 4000
     x0 = np.repeat(x[:1], N, axis=0)
     a = (
-        Barrier(p=4.0)
+        Barrier(p=4.0, precision="mixed")
         .constrain(fused, model)
         .propagate_window(x0, window, np.random.default_rng(1))
     )
@@ -137,10 +145,10 @@ def test_noise_on_mixed_same_law_as_double(setup):
     va, vb = a.x.var(axis=0), b.x.var(axis=0)
     assert np.all(np.abs(a.x.mean(0) - b.x.mean(0)) < 4.5 * np.sqrt((va + vb) / N))
     assert np.all(np.abs(va - vb) < 4.5 * np.sqrt(2 * (va**2 + vb**2) / (N - 1)))
-    # same seed: the default (auto -> mixed) is the mixed kernel, bit for bit
+    # same seed: the default (auto -> double for this small H) is the double kernel, bit for bit
     c = (
-        Barrier(p=4.0, precision="mixed")
+        Barrier(p=4.0)
         .constrain(fused, model)
-        .propagate_window(x0, window, np.random.default_rng(1))
+        .propagate_window(x0, window, np.random.default_rng(2))
     )
-    np.testing.assert_array_equal(a.x, c.x)
+    np.testing.assert_array_equal(b.x, c.x)
