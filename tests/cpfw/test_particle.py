@@ -16,6 +16,7 @@ import warnings
 import numpy as np
 import pytest
 from kalman_reference import kalman_reference
+from linear_models import DT, C, H, R, lg_model
 
 import cpfw
 from cpfw.errors import ParameterError
@@ -23,19 +24,6 @@ from cpfw.particle import ParticleFilter, weighted_cov, weighted_mean_var
 from cpfw.protocols import Propagation
 
 warnings.simplefilter("ignore", cpfw.PluginLoadWarning)
-
-A = np.array([[-0.3, 1.0, 0, 0], [-1.0, -0.3, 0, 0], [0, 0, -0.5, 0.5], [0, 0, -0.5, -0.5]])
-B = 0.3 * np.eye(4)
-H = np.array([[1.0, 0.0, 0.5, 0.0], [0.0, 0.0, 1.0, 0.3]])
-R = np.array([[0.2, 0.05], [0.05, 0.3]])
-DT = 0.2
-C = 4.5  # Bonferroni over 2 x 4 x 50 points at family-wise 0.1 %: Phi^-1(1 - 0.001 / 800) ~ 4.5
-
-
-def lg_model(n_obs: int = 50, H=H, R=R):
-    return cpfw.make_model(
-        "linear_gaussian", A=A, B=B, H=H, R=R, m0=np.zeros(4), P0=np.eye(4), dt_obs=DT, n_obs=n_obs
-    )
 
 
 def kalman(model, ys):

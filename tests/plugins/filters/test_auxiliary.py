@@ -15,25 +15,13 @@ import numpy as np
 import pytest
 from cpfw_plugins.filters.auxiliary import AuxiliaryPF
 from kalman_reference import kalman_reference
+from linear_models import DT, C, H, R, lg_model
 
 import cpfw
 from cpfw.errors import ParameterError
 from cpfw.protocols import Propagation
 
 warnings.simplefilter("ignore", cpfw.PluginLoadWarning)
-
-A = np.array([[-0.3, 1.0, 0, 0], [-1.0, -0.3, 0, 0], [0, 0, -0.5, 0.5], [0, 0, -0.5, -0.5]])
-B = 0.3 * np.eye(4)
-H = np.array([[1.0, 0.0, 0.5, 0.0], [0.0, 0.0, 1.0, 0.3]])
-R = np.array([[0.2, 0.05], [0.05, 0.3]])
-DT = 0.2
-C = 4.5
-
-
-def lg_model(n_obs: int = 50):
-    return cpfw.make_model(
-        "linear_gaussian", A=A, B=B, H=H, R=R, m0=np.zeros(4), P0=np.eye(4), dt_obs=DT, n_obs=n_obs
-    )
 
 
 def kalman(model, ys):
