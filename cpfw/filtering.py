@@ -16,11 +16,12 @@ import xarray as xr
 
 from .errors import ParameterError
 from .kernels import resolve_kernel
-from .protocols import Kernel, Model
+from .protocols import Constraint, Kernel, Model, Propagation, Window
+from .registry import get_registry
 from .results import cf_attrs
 from .rng import RngLike, as_generator
 
-__all__ = ["FilterBase", "observations_array"]
+__all__ = ["FilterBase", "observations_array", "resolve_constraint"]
 
 
 def observations_array(model: Model, zs: Any) -> np.ndarray:
@@ -52,6 +53,19 @@ def observations_array(model: Model, zs: Any) -> np.ndarray:
     if z.shape[0] != M:
         raise ParameterError("zs", f"expected {M} observations (t_1..t_M), got {z.shape[0]}")
     return np.ascontiguousarray(z)
+
+
+def resolve_constraint(constraint: str | Constraint | None) -> Constraint | None:
+    """None, a constraint plugin built by name with its defaults, or a Constraint as given."""
+    if constraint is None:
+        return None
+    if isinstance(constraint, str):
+        return get_registry().make("constraints", constraint)
+    if not callable(getattr(constraint, "constrain", None)):
+        raise ParameterError(
+            "constraint", f"expected None, a constraint name or a Constraint, got {constraint!r}"
+        )
+    return constraint
 
 
 class FilterBase:
@@ -107,6 +121,37 @@ class FilterBase:
         if np.isinf(z).any():
             raise ParameterError(name, "entries must be finite numbers (NaN marks a missing one)")
         return z
+
+    def _setup_constraint(self, constraint: str | Constraint | None, n: int) -> np.ndarray:
+        """Set ``constraint`` and ``ckernel`` (K^_n built from this filter's kernel, or None) and
+        return n initial members (n, d_x) from pi^_0: the constraint's prior, else the model's."""
+        model = self.model
+        self.constraint = resolve_constraint(constraint)
+        self.ckernel = None
+        prior = None
+        if self.constraint is not None:
+            self.ckernel = self.constraint.constrain(self.kernel, model)
+            prior = self.constraint.sample_prior(model, n, self.rng)
+        if prior is None:
+            prior = model.sample_prior(n, self.rng)
+        prior = np.ascontiguousarray(prior, dtype=np.float64)
+        if prior.shape != (n, model.d_x):
+            raise ParameterError(
+                "constraint" if self.constraint is not None else "model",
+                f"the prior sample has shape {prior.shape}, expected ({n}, {model.d_x})",
+            )
+        return prior
+
+    def _window_move(self, x: np.ndarray, z_next: np.ndarray | None) -> Propagation:
+        """Move ``x`` (N, d_x) from t_n to t_{n+1} through K, or K^ with a constraint (which reads
+        the Window: y_{n} as ``y_prev``, ``z_next`` as y_{n+1}); the result as a Propagation."""
+        t0, t1 = self._next_window()
+        if self.ckernel is None:
+            return Propagation(self.kernel.propagate(x, t0, t1, self.rng))
+        window = Window(self.n + 1, t0, t1, self._z_prev, z_next)
+        out = self.ckernel.propagate_window(x, window, self.rng)
+        out.x = np.ascontiguousarray(out.x, dtype=np.float64)
+        return out
 
     def _next_window(self) -> tuple[float, float]:
         if self.n >= self.model.times.size - 1:

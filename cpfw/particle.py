@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 
 from .errors import ParameterError
-from .filtering import FilterBase
-from .protocols import Constraint, Kernel, Model, Resampler, Window
+from .filtering import FilterBase, resolve_constraint
+from .protocols import Constraint, Kernel, Model, Resampler
 from .registry import get_registry
 from .rng import RngLike
 from .validation import check_int, check_unit_interval
@@ -73,19 +73,6 @@ def resolve_resampler(resampler: str | Resampler) -> Resampler:
             "resampler", f"expected a resampler name or callable, got {resampler!r}"
         )
     return resampler
-
-
-def resolve_constraint(constraint: str | Constraint | None) -> Constraint | None:
-    """None, a constraint plugin built by name with its defaults, or a Constraint as given."""
-    if constraint is None:
-        return None
-    if isinstance(constraint, str):
-        return get_registry().make("constraints", constraint)
-    if not callable(getattr(constraint, "constrain", None)):
-        raise ParameterError(
-            "constraint", f"expected None, a constraint name or a Constraint, got {constraint!r}"
-        )
-    return constraint
 
 
 class ParticleFilter(FilterBase):
@@ -149,23 +136,8 @@ class ParticleFilter(FilterBase):
         self.ess_threshold = check_unit_interval("ess_threshold", ess_threshold)
         self.resampler_name = resampler if isinstance(resampler, str) else repr(resampler)
         self.resampler = resolve_resampler(resampler)
-        self.constraint = resolve_constraint(constraint)
         super().__init__(model, rng=rng, kernel=kernel)
-        self.ckernel = (
-            None if self.constraint is None else self.constraint.constrain(self.kernel, model)
-        )
-        prior = None
-        if self.constraint is not None:
-            prior = self.constraint.sample_prior(model, self.N, self.rng)
-        if prior is None:
-            prior = model.sample_prior(self.N, self.rng)
-        prior = np.ascontiguousarray(prior, dtype=np.float64)
-        if prior.shape != (self.N, model.d_x):
-            raise ParameterError(
-                "constraint" if self.constraint is not None else "model",
-                f"the prior sample has shape {prior.shape}, expected ({self.N}, {model.d_x})",
-            )
-        self.particles = prior
+        self.particles = self._setup_constraint(constraint, self.N)
         self._uniform_logw = np.full(self.N, -np.log(self.N))
         self._set_log_weights(self._uniform_logw)
         self.ess = float(self.N)
@@ -246,17 +218,10 @@ class ParticleFilter(FilterBase):
         Sets ``particles``, ``_proposal_logw`` (a Propagation's log-weight, or None) and
         ``diagnostics``.
         """
-        t0, t1 = self._next_window()
-        self._proposal_logw = None
-        self.diagnostics = {}
-        if self.ckernel is not None:
-            window = Window(self.n + 1, t0, t1, self._z_prev, z_next)
-            out = self.ckernel.propagate_window(x, window, self.rng)
-            self.particles = np.ascontiguousarray(out.x, dtype=np.float64)
-            self._proposal_logw = out.log_weight
-            self.diagnostics = dict(out.diagnostics)
-        else:
-            self.particles = self.kernel.propagate(x, t0, t1, self.rng)
+        out = self._window_move(x, z_next)
+        self.particles = out.x
+        self._proposal_logw = out.log_weight
+        self.diagnostics = dict(out.diagnostics)
 
     def _propagate(self, z_next: np.ndarray | None) -> None:
         """Move the current particles to t_{n+1}."""

@@ -18,8 +18,7 @@ import numpy as np
 
 from cpfw.errors import ParameterError
 from cpfw.filtering import FilterBase
-from cpfw.particle import resolve_constraint
-from cpfw.protocols import Constraint, Kernel, Model, Window
+from cpfw.protocols import Constraint, Kernel, Model
 from cpfw.rng import RngLike
 from cpfw.validation import check_int
 
@@ -118,22 +117,8 @@ class EnsembleFilter(FilterBase):
         self.infl = check_infl(infl)
         self.rot = check_rot(rot)
         self._check_model(model)
-        self.constraint = resolve_constraint(constraint)
         super().__init__(model, rng=rng, kernel=kernel)
-        self.ckernel = (
-            None if self.constraint is None else self.constraint.constrain(self.kernel, model)
-        )
-        prior = None
-        if self.constraint is not None:
-            prior = self.constraint.sample_prior(model, self.N, self.rng)
-        if prior is None:
-            prior = model.sample_prior(self.N, self.rng)
-        self.ensemble = np.ascontiguousarray(prior, dtype=np.float64)
-        if self.ensemble.shape != (self.N, model.d_x):
-            raise ParameterError(
-                "model",
-                f"sample_prior returned {self.ensemble.shape}, expected ({self.N}, {model.d_x})",
-            )
+        self.ensemble = self._setup_constraint(constraint, self.N)
         self.failed = False
         self.n_failed = 0
         self.diagnostics: dict[str, float] = {}
@@ -177,22 +162,16 @@ class EnsembleFilter(FilterBase):
     def predict(self, z_next: np.ndarray | None = None) -> None:
         """Move the members to t_{n+1} through K (or K^ with a constraint, which reads ``z_next``)."""
         z_next = self._check_z(z_next, "z_next")
-        t0, t1 = self._next_window()
-        self.diagnostics = {}
-        if self.ckernel is not None:
-            window = Window(self.n + 1, t0, t1, self._z_prev, z_next)
-            out = self.ckernel.propagate_window(self.ensemble, window, self.rng)
-            if out.log_weight is not None:
-                raise ParameterError(
-                    "constraint",
-                    f"{self.constraint.name!r} returned proposal log-weights; an ensemble Kalman "
-                    "filter cannot weight its members (use a constraint that defines the "
-                    "constrained model, e.g. the barrier without the proposal correction)",
-                )
-            self.ensemble = np.ascontiguousarray(out.x, dtype=np.float64)
-            self.diagnostics = dict(out.diagnostics)
-        else:
-            self.ensemble = self.kernel.propagate(self.ensemble, t0, t1, self.rng)
+        out = self._window_move(self.ensemble, z_next)
+        if out.log_weight is not None:
+            raise ParameterError(
+                "constraint",
+                f"{self.constraint.name!r} returned proposal log-weights; an ensemble Kalman "
+                "filter cannot weight its members (use a constraint that defines the "
+                "constrained model, e.g. the barrier without the proposal correction)",
+            )
+        self.ensemble = out.x
+        self.diagnostics = dict(out.diagnostics)
         self.n += 1
         self._set_estimate(prior=True)
 
