@@ -11,37 +11,23 @@ family-wise false-alarm rate of 0.1 %).
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pytest
-from kalman_reference import kalman_reference
-from linear_models import DT, C, H, R, lg_model
+from linear_models import DT, C, H, R, kalman, lg_case, lg_model, run_filter
 
 import cpfw
 from cpfw.errors import ParameterError
 from cpfw.particle import ParticleFilter, weighted_cov, weighted_mean_var
 from cpfw.protocols import Propagation
 
-warnings.simplefilter("ignore", cpfw.PluginLoadWarning)
-
-
-def kalman(model, ys):
-    """The Kalman reference: means (M, d_x), variances (M, d_x), log-likelihoods (M,)."""
-    k = kalman_reference(model, ys)
-    return k.mean, k.var, k.loglik
-
 
 @pytest.fixture(scope="module")
 def lg():
-    model = lg_model()
-    ys = cpfw.simulate(model, rng=1)["y"].values[1:]
-    return model, ys, kalman(model, ys)
+    return lg_case()
 
 
 def run(model, ys, N, seed, name="bootstrap", **kw):
-    out = cpfw.make_filter(name, model, N=N, rng=seed, **kw).batch_filter(ys)
-    return out["mean"].values, out["var"].values, out["ess"].values[:, None], out
+    return run_filter(name, model, ys, N, seed, **kw)
 
 
 def check_against_kalman(lg, name):

@@ -7,6 +7,7 @@ DT, so the APF's second-stage weights have finite variance.
 from __future__ import annotations
 
 import numpy as np
+from kalman_reference import kalman_reference
 
 import cpfw
 
@@ -24,3 +25,22 @@ def lg_model(n_obs: int = 50, H: np.ndarray = H, R: np.ndarray = R):
     return cpfw.make_model(
         "linear_gaussian", A=A, B=B, H=H, R=R, m0=np.zeros(4), P0=np.eye(4), dt_obs=DT, n_obs=n_obs
     )
+
+
+def kalman(model, ys):
+    """The Kalman reference: means (M, d_x), variances (M, d_x), log-likelihoods (M,)."""
+    k = kalman_reference(model, ys)
+    return k.mean, k.var, k.loglik
+
+
+def lg_case():
+    """(model, ys (M, d_y), kalman(model, ys)) for the default model and data seed 1."""
+    model = lg_model()
+    ys = cpfw.simulate(model, rng=1)["y"].values[1:]
+    return model, ys, kalman(model, ys)
+
+
+def run_filter(name, model, ys, N, seed, **kw):
+    """Means (M, d_x), variances (M, d_x), ESS (M, 1) and the Dataset of one batch_filter run."""
+    out = cpfw.make_filter(name, model, N=N, rng=seed, **kw).batch_filter(ys)
+    return out["mean"].values, out["var"].values, out["ess"].values[:, None], out

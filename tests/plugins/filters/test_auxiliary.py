@@ -9,37 +9,23 @@ weights g(x) / g(mu) have finite variance (it is infinite once H Q H^T >= R).
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pytest
 from cpfw_plugins.filters.auxiliary import AuxiliaryPF
-from kalman_reference import kalman_reference
-from linear_models import DT, C, H, R, lg_model
+from linear_models import DT, C, H, R, kalman, lg_case, lg_model, run_filter
 
 import cpfw
 from cpfw.errors import ParameterError
 from cpfw.protocols import Propagation
 
-warnings.simplefilter("ignore", cpfw.PluginLoadWarning)
-
-
-def kalman(model, ys):
-    """The Kalman reference: means (M, d_x), variances (M, d_x), log-likelihoods (M,)."""
-    k = kalman_reference(model, ys)
-    return k.mean, k.var, k.loglik
-
 
 @pytest.fixture(scope="module")
 def lg():
-    model = lg_model()
-    ys = cpfw.simulate(model, rng=1)["y"].values[1:]
-    return model, ys, kalman(model, ys)
+    return lg_case()
 
 
 def run(model, ys, N, seed, **kw):
-    out = cpfw.make_filter("auxiliary", model, N=N, rng=seed, **kw).batch_filter(ys)
-    return out["mean"].values, out["var"].values, out["ess"].values[:, None], out
+    return run_filter("auxiliary", model, ys, N, seed, **kw)
 
 
 def test_second_stage_variance_is_finite(lg):
