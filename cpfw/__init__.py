@@ -19,9 +19,12 @@ from ._version import __version__
 from .errors import (
     CpfwError,
     DuplicatePluginError,
+    LockedError,
+    NumericalError,
     ParameterError,
     PluginError,
     PluginLoadWarning,
+    StorageError,
     UnknownPluginError,
 )
 from .hookspecs import hookimpl, hookspec
@@ -48,6 +51,8 @@ __all__ = [
     "ConstrainedKernel",
     "Constraint",
     "DuplicatePluginError",
+    "LockedError",
+    "NumericalError",
     "Filter",
     "Kernel",
     "Model",
@@ -57,6 +62,7 @@ __all__ = [
     "PluginSpec",
     "Propagation",
     "Resampler",
+    "StorageError",
     "UnknownPluginError",
     "Window",
     "compare",

@@ -42,3 +42,21 @@ class DuplicatePluginError(PluginError):
 
 class PluginLoadWarning(UserWarning):
     """A plugin entry point could not be imported; the rest of the registry still works."""
+
+
+class StorageError(CpfwError, OSError):
+    """A results directory or file cannot be read, written or trusted (disk full, read-only, corrupt).
+
+    The message names the path and says what to do. The command line exits with status 1.
+    """
+
+
+class NumericalError(CpfwError, FloatingPointError):
+    """A computation produced non-finite numbers where finite ones are required (a diverged simulation).
+
+    The message names the parameters involved and the time at which the values stopped being finite.
+    """
+
+
+class LockedError(StorageError):
+    """Another live process holds the lock of a results directory."""
