@@ -69,6 +69,7 @@ __all__ = [
     "hookimpl",
     "hookspec",
     "load",
+    "load_estimates",
     "make_constraint",
     "make_filter",
     "make_kernel",
@@ -105,7 +106,7 @@ def make_resampler(name: str, **params: Any) -> Resampler:
 
 def __getattr__(name: str) -> Any:
     # The harness pulls in more (multiprocessing, optional dask): import it on first use.
-    if name in ("compare", "load"):
+    if name in ("compare", "load", "load_estimates"):
         from . import harness
 
         return getattr(harness, name)

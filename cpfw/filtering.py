@@ -8,7 +8,7 @@ step and returns an ``xarray.Dataset`` with dims ``time``, ``state`` (and ``kept
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -177,6 +177,17 @@ class FilterBase:
         """Arrays kept at chosen times (particle filters: ``particles``, ``log_weights``)."""
         return {}
 
+    def weighted_sample(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The marginal after the last update, before resampling: members (N, d_x) and
+        normalised weights (N,) (1/N for an ensemble); None for a filter without a sample.
+
+        Read-only views: copy them to keep them past the next step.
+        """
+        kept = self._kept()
+        if "particles" not in kept:
+            return None
+        return kept["particles"], np.exp(kept["log_weights"])
+
     def _summary(self) -> dict[str, Any]:
         """Whole-run figures for the Dataset's attributes (after the last step).
 
@@ -185,7 +196,12 @@ class FilterBase:
         """
         return {"log_likelihood_total": float(self.log_likelihood_total)}
 
-    def batch_filter(self, zs: Any, keep_particles: Iterable[int] | None = None) -> xr.Dataset:
+    def batch_filter(
+        self,
+        zs: Any,
+        keep_particles: Iterable[int] | None = None,
+        step_callback: Callable[[FilterBase], None] | None = None,
+    ) -> xr.Dataset:
         """Filter y_1..y_M and return the results Dataset (DESIGN.md section 4).
 
         Parameters
@@ -195,6 +211,10 @@ class FilterBase:
         keep_particles : iterable of int (or one int), optional
             Observation indices n in 1..M at which to keep ``particles`` (N, d_x) and
             ``log_weights`` (N,), after the update and before resampling.
+        step_callback : callable ``(filter) -> None``, optional
+            Called after every update (before the next predict), e.g. a
+            :class:`cpfw.scores.ScoreCollector` scoring :meth:`weighted_sample` against the truth
+            without keeping the particle history.
 
         Returns
         -------
@@ -218,6 +238,8 @@ class FilterBase:
             zn = z[n]
             self.predict(zn)
             self.update(zn)
+            if step_callback is not None:
+                step_callback(self)
             rec = self._record()
             rec["log_likelihood"] = self.log_likelihood
             for key, val in rec.items():

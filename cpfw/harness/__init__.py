@@ -4,6 +4,8 @@
     res = cpfw.compare("spec.toml", out="results/")          # processes (default), serial or dask
     res["nmse"].mean("run")                                   # filter x sweep dims
     cpfw.load("results/")                                     # reopens results.nc
+    cpfw.load("erdogan2026-quick/")                           # a DataTree of fig1/, fig2/
+    cpfw.load_estimates("results/")                           # every cell's estimates, lazily
     cpfw.harness.open_cell("results/", "CPF", run=0, d_x=400) # per-run estimates, lazily
 
 See :mod:`cpfw.harness.spec` for the spec format, :mod:`cpfw.harness.cells` for the seeding rule
@@ -23,19 +25,21 @@ from ..errors import ParameterError
 from .cells import CellKey, ensure_plugins, make_data, make_filter_for
 from .executors import EXECUTORS, run_cells
 from .progress import Progress
+from .provenance import provenance_attrs
 from .spec import Spec, SpecError, load_spec
 from .store import (
+    METRICS,
     SpecMismatchError,
     assemble,
     cell_path,
     kept_particles,
-    load,
     open_cell,
     prepare_dir,
     read_dir_spec,
     read_metrics,
     write_atomic,
 )
+from .tree import load, load_estimates
 
 __all__ = [
     "CellKey",
@@ -47,6 +51,7 @@ __all__ = [
     "compare",
     "kept_particles",
     "load",
+    "load_estimates",
     "load_spec",
     "make_data",
     "open_cell",
@@ -104,6 +109,18 @@ def _dry_model(spec: Spec, mp):
     model_ss, _ = data_streams(spec.seed, mp, 0)
     name, params = spec.model_params(mp)
     return cpfw.make_model(name, rng=np.random.default_rng(model_ss), **params), None
+
+
+def _workers_used(executor: Any, max_workers: int | None, todo: list) -> int | None:
+    """Worker processes of this call: 1 serial; the pool size for processes; None if unknown."""
+    from .executors import _default_workers
+
+    if executor == "serial":
+        return 1
+    if executor in ("processes", "dask"):
+        n = int(max_workers or _default_workers())
+        return max(1, min(n, len(todo))) if executor == "processes" and todo else n
+    return max_workers
 
 
 class Summary(dict):
@@ -183,19 +200,14 @@ def compare(
         ):
             if outdir is not None:
                 write_atomic(cell_path(outdir, spec, key), ds)
-            cells[key] = ds[
-                [
-                    v
-                    for v in ("nmse", "rmse", "ess", "runtime", "failed", "n_collapsed", "error")
-                    if v in ds
-                ]
-            ]
+            cells[key] = ds[[v for v in METRICS if v in ds]]
             computed += 1
             failed += int(ds["failed"])
             progress.finish_cell(bool(int(ds["failed"])))
     finally:
         progress.close()
     results = assemble(spec, cells)
+    results.attrs.update(provenance_attrs(executor, _workers_used(executor, max_workers, todo)))
     if outdir is not None:
         write_atomic(outdir / "results.nc", results)
     last_summary.clear()

@@ -25,7 +25,9 @@ import numpy as np
 import xarray as xr
 
 from ..rng import keyed_seed_sequence
+from ..scores import ScoreCollector
 from .spec import Spec
+from .warmup import warm_up
 
 __all__ = ["CellKey", "run_cell", "data_streams", "filter_stream", "ensure_plugins"]
 
@@ -58,6 +60,14 @@ def filter_stream(seed: int, key: CellKey) -> np.random.Generator:
     """The filter's own Generator, keyed by (model point, filter point, run, label)."""
     ss = keyed_seed_sequence(
         seed, "filter", *key.model_point, *key.filter_point, key.run, key.label
+    )
+    return np.random.default_rng(ss)
+
+
+def score_stream(seed: int, key: CellKey) -> np.random.Generator:
+    """The Generator of the PIT's tie-breaking uniforms (its own role: no filter number moves)."""
+    ss = keyed_seed_sequence(
+        seed, "scores", *key.model_point, *key.filter_point, key.run, key.label
     )
     return np.random.default_rng(ss)
 
@@ -116,9 +126,12 @@ def make_filter_for(spec: Spec, key: CellKey, model) -> Any:
 def run_cell(spec_json: str, key: CellKey) -> xr.Dataset:
     """Compute one cell; never raises for an error of the filter (it is recorded instead).
 
-    Returns a Dataset with scalars ``nmse``, ``runtime``, ``failed``, ``n_collapsed``, ``error``
+    Returns a Dataset with scalars ``nmse``, ``runtime`` (without the JIT warm-up, which is
+    ``compile_time``; see :mod:`cpfw.harness.warmup`), ``failed``, ``n_collapsed``, ``error``
     (traceback text, "" when the cell succeeded), per-time ``rmse`` and ``ess`` (NaN for
-    non-particle filters), and with ``keep`` = "estimates"/"particles" the ``mean``, ``var`` and
+    non-particle filters), the scores of :class:`cpfw.scores.ScoreCollector` (``crps``,
+    ``crps_time``, ``coverage`` over ``level``, ``rank_hist`` over ``pit_bin``) and
+    ``log_likelihood`` (the filter's log marginal likelihood estimate), and with ``keep`` = "estimates"/"particles" the ``mean``, ``var`` and
     ``truth`` (time, state), plus ``particles``/``log_weights`` and ``truth_kept`` at the kept times.
     """
     from ..metrics import nmse, rmse
@@ -130,14 +143,14 @@ def run_cell(spec_json: str, key: CellKey) -> xr.Dataset:
     try:
         model, data = make_data(spec, key.model_point, key.run)
         times = model.times[1:]
+        compile_time = warm_up(spec, key, model, data)
+        truth = data["truth"].sel(time=times, method="nearest", tolerance=1e-9)
+        collector = ScoreCollector(truth.values, score_stream(spec.seed, key))
         t0 = time.perf_counter()
         filt = make_filter_for(spec, key, model)
         kp = spec.output.get("particle_times") if keep == "particles" else None
-        out = (
-            filt.batch_filter(data["y"], keep_particles=kp) if kp else filt.batch_filter(data["y"])
-        )
-        runtime = time.perf_counter() - t0
-        truth = data["truth"].sel(time=out["time"], method="nearest", tolerance=1e-9)
+        out = filt.batch_filter(data["y"], keep_particles=kp or None, step_callback=collector)
+        runtime = time.perf_counter() - t0 - collector.seconds
         ds = xr.Dataset(coords={"time": times})
         ds["nmse"] = nmse(out["mean"], data["truth"])
         ds["rmse"] = ("time", rmse(out["mean"], data["truth"]))
@@ -147,6 +160,9 @@ def run_cell(spec_json: str, key: CellKey) -> xr.Dataset:
         ds["failed"] = np.int8(0)
         ds["n_collapsed"] = int(out["failed"].sum()) if "failed" in out else 0
         ds["error"] = ""
+        ds = ds.merge(collector.dataset())  # crps, crps_time, coverage, rank_hist
+        ds["log_likelihood"] = float(out.attrs.get("log_likelihood_total", np.nan))
+        ds["compile_time"] = compile_time
         if keep in ("estimates", "particles"):
             ds = ds.assign_coords(state=np.arange(model.d_x))
             ds["mean"] = (("time", "state"), out["mean"].values)

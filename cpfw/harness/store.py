@@ -23,6 +23,8 @@ from .._version import __version__
 from ..errors import CpfwError, ParameterError
 from ..results import cf_attrs
 from .cells import CellKey
+from .filter_coords import filter_coords
+from .scoring import SCORES, add_scores
 from .spec import Spec
 
 __all__ = [
@@ -37,7 +39,7 @@ __all__ = [
     "read_dir_spec",
 ]
 
-METRICS = ("nmse", "rmse", "ess", "runtime", "failed", "n_collapsed", "error")
+METRICS = ("nmse", "rmse", "ess", "runtime", "failed", "n_collapsed", "error") + SCORES
 
 
 class SpecMismatchError(CpfwError):
@@ -129,7 +131,11 @@ _ATTRS = {
     "nmse": ("normalised MSE sum_n ||X_n - X^_n||^2 / sum_n ||X_n||^2 over n = 1..M", "1"),
     "rmse": ("root-mean-square error of the filter mean over the state", "state units"),
     "ess": ("effective sample size before resampling (NaN for non-particle filters)", "1"),
-    "runtime": ("wall time of building the filter and batch_filter", "s"),
+    "runtime": (
+        "wall time of building the filter and batch_filter, after a JIT warm-up and without "
+        "the scoring (compile_time is the warm-up)",
+        "s",
+    ),
     "failed": ("the cell raised (1) or completed (0)", "1"),
     "n_collapsed": ("steps with total weight collapse", "1"),
     "error": ("traceback text of a failed cell (empty when it completed)", ""),
@@ -193,6 +199,8 @@ def assemble(spec: Spec, cells: Mapping[CellKey, xr.Dataset]) -> xr.Dataset:
             **{d: _coord(spec.sweeps[d].values) for d in dims},
         },
     )
+    ds = add_scores(ds, spec, cells)  # crps, coverage, rank_hist, log_likelihood, ...
+    ds = ds.assign_coords(filter_coords(spec))  # plugin, constraint, N, kernel along filter
     for name, (long_name, units) in _ATTRS.items():
         ds[name].attrs.update(long_name=long_name, units=units)
     ds["time"].attrs.update(long_name="observation time t_n", units="model time units")

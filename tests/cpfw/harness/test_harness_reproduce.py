@@ -62,7 +62,14 @@ def test_reproduce_quick_cli(tmp_path):
     fig1 = cpfw.load(out / "fig1")
     assert fig1["nmse"].dims == ("filter", "run", "d_x")
     assert fig1["rmse"].dims == ("filter", "run", "d_x", "time")
-    assert dict(fig1.sizes) == {"filter": 3, "run": 4, "d_x": 4, "time": 100}
+    assert dict(fig1.sizes) == {
+        "filter": 3,
+        "run": 4,
+        "d_x": 4,
+        "time": 100,
+        "level": 2,  # coverage of the central 50 % and 90 % intervals
+        "pit_bin": 10,  # the rank histogram
+    }
     assert list(fig1["filter"].values) == ["PF", "APF", "CPF"]
     assert fig1["failed"].sum() == 0
     # the paper's qualitative claim at the largest quick d_x: the barrier CPF tracks, the PF does not

@@ -1,0 +1,99 @@
+"""The per-cell calibration scores gathered into the results Dataset.
+
+Each cell records the scores of :class:`cpfw.scores.ScoreCollector` (formulas:
+docs/method.md#calibration-scores) and the filter's log marginal likelihood estimate;
+:func:`add_scores` puts them on the results grid (filter, run, sweep dims[, level | pit_bin |
+time]), NaN (or 0 counts) where a cell failed or is missing:
+
+- ``crps`` : CRPS per component, averaged over components and t_1..t_M (state units);
+- ``crps_time`` (time) : the CRPS at each t_n, averaged over components;
+- ``coverage`` (level) : fraction of (component, time) pairs whose truth lies in the central
+  interval of nominal level 0.5 / 0.9;
+- ``rank_hist`` (pit_bin) : counts of PIT values in 10 equal bins (uniform when calibrated);
+- ``log_likelihood`` : log p^(y_1..y_M), the sum of the filter's increments;
+- ``compile_time`` : the JIT warm-up left out of ``runtime`` (s).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from ..scores import LEVELS, PIT_BINS
+
+__all__ = ["SCORES", "add_scores", "cell_index"]
+
+#: Score variables of a cell file (read back with the metrics).
+SCORES = ("crps", "crps_time", "coverage", "rank_hist", "log_likelihood", "compile_time")
+
+_ATTRS = {
+    "crps": (
+        "CRPS of the filter marginal, per component, averaged over components and time",
+        "state units",
+    ),
+    "crps_time": ("CRPS of the filter marginal at t_n, averaged over components", "state units"),
+    "coverage": (
+        "fraction of (component, time) with the truth in the central interval of nominal level",
+        "1",
+    ),
+    "rank_hist": ("counts of PIT values of the truth per bin (rank histogram)", "1"),
+    "log_likelihood": ("log marginal likelihood estimate log p^(y_1..y_M)", "1"),
+    "compile_time": ("JIT warm-up before the cell was timed (0: process already warm)", "s"),
+}
+
+
+def cell_index(spec: Any, key: Any) -> tuple:
+    """The index of cell ``key`` in a (filter, run, *sweep dims) array (slices where broadcast)."""
+    own = spec.filter_dims(key.label)
+    idx: list = [list(spec.filters).index(key.label), key.run]
+    for d in spec.dims:
+        if d in spec.model_dims:
+            idx.append(key.model_point[spec.model_dims.index(d)])
+        elif d in own:
+            idx.append(key.filter_point[own.index(d)])
+        else:
+            idx.append(slice(None))
+    return tuple(idx)
+
+
+def add_scores(ds: xr.Dataset, spec: Any, cells: Mapping[Any, xr.Dataset]) -> xr.Dataset:
+    """``ds`` with the score variables of ``cells`` (a results Dataset from ``assemble``)."""
+    base = (ds.sizes["filter"], ds.sizes["run"], *(ds.sizes[d] for d in spec.dims))
+    levels = np.asarray(LEVELS)
+    time = ds["time"].values
+    crps = np.full(base, np.nan)
+    loglik = np.full(base, np.nan)
+    compile_time = np.full(base, np.nan)
+    crps_time = np.full(base + (time.size,), np.nan)
+    coverage = np.full(base + (levels.size,), np.nan)
+    rank_hist = np.zeros(base + (PIT_BINS,), dtype=np.int64)
+    for key, c in cells.items():
+        if "crps" not in c:
+            continue
+        ix = cell_index(spec, key)
+        crps[ix] = float(c["crps"])
+        loglik[ix] = float(c["log_likelihood"])
+        compile_time[ix] = float(c["compile_time"])
+        coverage[ix] = c["coverage"].values
+        rank_hist[ix] = c["rank_hist"].values
+        if "time" in c.coords:
+            pos = np.searchsorted(time, np.round(c["time"].values, 12))
+            crps_time[ix][..., pos] = c["crps_time"].values
+    vdims = ("filter", "run", *spec.dims)
+    out = ds.assign(
+        crps=(vdims, crps),
+        crps_time=(vdims + ("time",), crps_time),
+        coverage=(vdims + ("level",), coverage),
+        rank_hist=(vdims + ("pit_bin",), rank_hist),
+        log_likelihood=(vdims, loglik),
+        compile_time=(vdims, compile_time),
+    )
+    out = out.assign_coords(level=levels, pit_bin=(np.arange(PIT_BINS) + 0.5) / PIT_BINS)
+    out["level"].attrs.update(long_name="nominal level of the central interval", units="1")
+    out["pit_bin"].attrs.update(long_name="centre of the PIT bin", units="1")
+    for name, (long_name, units) in _ATTRS.items():
+        out[name].attrs.update(long_name=long_name, units=units)
+    return out
