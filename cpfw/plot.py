@@ -1,11 +1,18 @@
-"""Figures of comparison results (matplotlib, Agg, PNG; DESIGN.md section 4).
+"""Figures of comparison results (matplotlib, Agg, PNG; docs/architecture.md#results).
 
-- :func:`nmse_vs`: NMSE against a sweep dim, mean over runs with a band of +-1 standard deviation
-  per filter (the CPF paper's Fig. 1).
-- :func:`rmse_vs_time`: RMSE against time, mean over runs with a +-1 std band.
+- :func:`nmse_vs`: NMSE against a sweep dim per filter (the CPF paper's Fig. 1), with a reference
+  line at NMSE = 1 ("no skill": the error of estimating 0).
+- :func:`rmse_vs_time`: RMSE against time per filter.
 - :func:`posterior_kde`: marginal posterior densities of chosen state components at one time,
   a weighted Gaussian KDE of the kept particles (scipy.stats.gaussian_kde with weights), the true
-  value marked (the paper's Fig. 2).
+  value marked, filters whose weights sit on one point drawn as marked lines (the paper's Fig. 2).
+- :func:`calibration`: coverage of the central intervals against their nominal level, and the
+  rank (PIT) histograms per filter (scores: docs/method.md#calibration-scores).
+
+Bands over runs (``band=``): ``"sem"`` (the default) draws the mean over runs with +-1 standard
+error of the mean (std / sqrt(runs)); ``"quantile"`` draws the median with the 10-90 % quantile
+band (never below zero for a positive metric). The legend says which. Legends sit outside the
+axes, so they never cover data.
 
 Every function takes the Dataset, returns the matplotlib Figure and, with ``path``, saves a PNG.
 Figures are built on :class:`matplotlib.figure.Figure` with the Agg canvas: no pyplot state and no
@@ -26,7 +33,19 @@ from matplotlib.figure import Figure
 
 from .errors import ParameterError
 
-__all__ = ["nmse_vs", "rmse_vs_time", "posterior_kde", "save", "select_point"]
+__all__ = [
+    "BANDS",
+    "nmse_vs",
+    "rmse_vs_time",
+    "posterior_kde",
+    "calibration",
+    "save",
+    "select_point",
+]
+
+#: Band kinds over runs: mean +- 1 standard error of the mean, or median with a 10-90 % band.
+BANDS = ("sem", "quantile")
+_QUANTILES = (0.1, 0.9)
 
 
 def save(fig: Figure, path: str | Path, dpi: int = 120) -> Path:
@@ -56,22 +75,71 @@ def select_point(da: xr.DataArray, keep: Sequence[str], sel: dict) -> xr.DataArr
     return da.isel({d: 0 for d in drop})
 
 
-def _band(ax, x, vals: np.ndarray, label: str, color) -> None:
-    """Mean over axis 0 with a +-1 std band; NaN (failed) runs are left out."""
+def _check_band(band: str) -> str:
+    if band not in BANDS:
+        raise ParameterError("band", f"must be one of {', '.join(BANDS)}; got {band!r}")
+    return band
+
+
+def band_label(band: str, n_runs: int) -> str:
+    """What the band of :func:`_band` shows, for the legend."""
+    if band == "sem":
+        return f"line: mean, band: ±1 standard error of the mean over {n_runs} runs"
+    lo, hi = (int(round(100 * q)) for q in _QUANTILES)
+    return f"line: median, band: {lo}–{hi} % quantiles over {n_runs} runs"
+
+
+def _band(ax, x, vals: np.ndarray, label: str, color, band: str = "sem") -> None:
+    """Per column of ``vals`` (runs, len(x)): mean +- 1 s.e.m., or median and a quantile band.
+
+    NaN (failed) runs are left out.
+    """
     ok = np.isfinite(vals)
     n = ok.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.where(n > 0, np.nansum(vals, axis=0) / np.maximum(n, 1), np.nan)
-        dev = np.where(ok, vals - mean, 0.0)
-        std = np.sqrt(np.sum(dev**2, axis=0) / np.maximum(n - 1, 1))
+        if band == "sem":
+            centre = np.where(n > 0, np.nansum(vals, axis=0) / np.maximum(n, 1), np.nan)
+            dev = np.where(ok, vals - centre, 0.0)
+            std = np.sqrt(np.sum(dev**2, axis=0) / np.maximum(n - 1, 1))
+            sem = np.where(n > 1, std / np.sqrt(np.maximum(n, 1)), np.nan)
+            lo, hi = centre - sem, centre + sem
+        else:
+            import warnings
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN column stays NaN
+                centre = np.nanmedian(vals, axis=0)
+                lo, hi = np.nanquantile(vals, _QUANTILES, axis=0)
     n_failed = int((~ok).any(axis=tuple(range(1, vals.ndim))).sum()) if vals.ndim > 1 else 0
     lab = label + (f" ({n_failed} runs failed)" if n_failed else "")
-    (line,) = ax.plot(x, mean, marker="o" if len(x) < 30 else None, label=lab, color=color)
-    ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2, linewidth=0)
+    (line,) = ax.plot(x, centre, marker="o" if len(x) < 30 else None, label=lab, color=color)
+    ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
 
 
-def _title(ax, text: str) -> None:
-    ax.set_title("\n".join(textwrap.wrap(text, 64)), fontsize=10)
+def _legend(
+    fig: Figure, ax, extra: list | None = None, loc: str = "outside right upper", ncol: int = 1
+) -> None:
+    """One legend outside the axes (it never covers data); ``extra``: (handle, label) pairs."""
+    handles, labels = ax.get_legend_handles_labels()
+    for h, lab in extra or []:
+        handles.append(h)
+        labels.append(lab)
+    fig.legend(handles, labels, loc=loc, fontsize=8, frameon=False, ncol=ncol)
+
+
+def _band_handle(band: str, n_runs: int):
+    from matplotlib.patches import Patch
+
+    return Patch(facecolor="0.6", alpha=0.4, linewidth=0), band_label(band, n_runs)
+
+
+def _title(ax, text: str, width: int = 64) -> None:
+    ax.set_title("\n".join(textwrap.wrap(text, width)), fontsize=10)
+
+
+def _wrap_width(fig: Figure, fontsize: float) -> int:
+    """Characters of a line that fits the figure width at ``fontsize`` (about 0.6 em a char)."""
+    return max(20, int(fig.get_figwidth() * 72 / (0.6 * fontsize)))
 
 
 def _figure(width=6.4, height=4.2) -> Figure:
@@ -87,13 +155,17 @@ def nmse_vs(
     path: str | Path | None = None,
     logy: bool = False,
     title: str | None = None,
+    band: str = "sem",
     **sel,
 ) -> Figure:
-    """NMSE against sweep dim ``dim``: mean over runs and a +-1 std band per filter.
+    """NMSE against sweep dim ``dim`` per filter, a band over runs and a "no skill" line at 1.
 
     ``ds`` is a results Dataset (``nmse`` over filter, run, sweep dims); other sweep dims must be
     of size 1 or selected with ``sel`` (e.g. ``N=100``). ``dim=None`` takes the only sweep dim.
+    ``band``: ``"sem"`` (mean +- 1 standard error of the mean) or ``"quantile"`` (median, 10-90 %);
+    the legend says which.
     """
+    _check_band(band)
     sweep = [d for d in ds["nmse"].dims if d not in ("filter", "run")]
     if dim is None:
         if len(sweep) != 1:
@@ -102,40 +174,120 @@ def nmse_vs(
     if dim not in sweep:
         raise ParameterError("dim", f"{dim!r} is not a sweep dim; sweep dims: {sweep}")
     da = select_point(ds["nmse"], ("filter", "run", dim), sel).transpose("filter", "run", dim)
-    fig = _figure()
+    fig = _figure(7.6, 4.2)
     ax = fig.add_subplot()
     x = ds[dim].values
     colors = [f"C{i}" for i in range(da.sizes["filter"])]
     for i, f in enumerate(da["filter"].values):
-        _band(ax, x, da.sel(filter=f).values, str(f), colors[i])
+        _band(ax, x, da.sel(filter=f).values, str(f), colors[i], band)
+    ax.axhline(1.0, color="k", ls=":", lw=1.2, label="NMSE = 1: no skill")
     ax.set_xlabel(dim)
     ax.set_ylabel("NMSE")
     if logy:
         ax.set_yscale("log")
-    _title(ax, title or f"NMSE against {dim} (mean ± 1 std over {da.sizes['run']} runs)")
+    _title(ax, title or f"NMSE against {dim}", width=_wrap_width(fig, 10) * 2 // 3)
     ax.grid(alpha=0.3)
-    ax.legend()
+    _legend(fig, ax, [_band_handle(band, da.sizes["run"])])
     if path is not None:
         save(fig, path)
     return fig
 
 
 def rmse_vs_time(
-    ds: xr.Dataset, *, path: str | Path | None = None, title: str | None = None, **sel
+    ds: xr.Dataset,
+    *,
+    path: str | Path | None = None,
+    title: str | None = None,
+    band: str = "sem",
+    **sel,
 ) -> Figure:
-    """RMSE against time per filter: mean over runs and a +-1 std band (sweep dims selected)."""
+    """RMSE against time per filter with a band over runs (sweep dims selected with ``sel``)."""
+    _check_band(band)
     da = select_point(ds["rmse"], ("filter", "run", "time"), sel).transpose("filter", "run", "time")
-    fig = _figure()
+    fig = _figure(7.6, 4.2)
     ax = fig.add_subplot()
     t = ds["time"].values
     for i, f in enumerate(da["filter"].values):
-        _band(ax, t, da.sel(filter=f).values, str(f), f"C{i}")
+        _band(ax, t, da.sel(filter=f).values, str(f), f"C{i}", band)
     ax.set_xlabel("time")
     ax.set_ylabel("RMSE")
     where = ", ".join(f"{k}={v}" for k, v in sel.items())
     _title(ax, title or ("RMSE against time" + (f" ({where})" if where else "")))
     ax.grid(alpha=0.3)
-    ax.legend()
+    _legend(fig, ax, [_band_handle(band, da.sizes["run"])])
+    if path is not None:
+        save(fig, path)
+    return fig
+
+
+def calibration(
+    ds: xr.Dataset,
+    *,
+    path: str | Path | None = None,
+    title: str | None = None,
+    **sel,
+) -> Figure:
+    """Coverage of the central intervals against the nominal level, and rank histograms.
+
+    Left: per filter, the coverage (``coverage`` over ``level``) averaged over runs with +-1
+    standard error of the mean, against the diagonal of a calibrated filter. Right: per filter,
+    the rank (PIT) histogram pooled over runs (``rank_hist`` over ``pit_bin``) as a density, 1 for
+    a calibrated filter; a U shape means too narrow, a hump too wide. Sweep dims of size > 1 are
+    selected with ``sel`` (e.g. ``d_x=400``).
+    """
+    for v in ("coverage", "rank_hist"):
+        if v not in ds:
+            raise ParameterError("ds", f"no {v!r} variable: results from before the scores")
+    cov = select_point(ds["coverage"], ("filter", "run", "level"), sel)
+    cov = cov.transpose("filter", "run", "level")
+    hist = select_point(ds["rank_hist"], ("filter", "run", "pit_bin"), sel)
+    hist = hist.transpose("filter", "run", "pit_bin")
+    filters = [str(f) for f in cov["filter"].values]
+    nf = len(filters)
+    fig = _figure(9.0, max(3.6, 1.25 * nf + 1.4))
+    grid = fig.add_gridspec(nf, 2, width_ratios=(1.0, 1.1))
+    ax = fig.add_subplot(grid[:, 0])
+    levels = cov["level"].values
+    ax.plot([0, 1], [0, 1], color="k", ls="--", lw=1, label="calibrated (coverage = nominal)")
+    for i, f in enumerate(filters):
+        v = cov.sel(filter=f).values
+        ok = np.isfinite(v)
+        n = ok.sum(axis=0)
+        mean = np.where(n > 0, np.nansum(v, axis=0) / np.maximum(n, 1), np.nan)
+        dev = np.where(ok, v - mean, 0.0)
+        sem = np.sqrt(np.sum(dev**2, axis=0) / np.maximum(n - 1, 1)) / np.sqrt(np.maximum(n, 1))
+        ax.errorbar(levels, mean, yerr=sem, marker="o", capsize=3, color=f"C{i}", label=f, ls="-")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("nominal level of the central interval")
+    ax.set_ylabel("coverage (fraction of components × times)")
+    ax.set_title(f"coverage, mean ± 1 s.e.m. over {cov.sizes['run']} runs", fontsize=9)
+    ax.grid(alpha=0.3)
+    bins = hist["pit_bin"].values
+    width = 1.0 / bins.size
+    hax = None
+    for i, f in enumerate(filters):
+        hax = fig.add_subplot(grid[i, 1], sharex=hax)
+        counts = hist.sel(filter=f).values.sum(axis=0).astype(float)
+        total = counts.sum()
+        dens = counts / total / width if total else np.full(bins.size, np.nan)
+        hax.bar(bins, dens, width=0.9 * width, color=f"C{i}")
+        hax.axhline(1.0, color="k", ls="--", lw=1)
+        top = np.nanmax(dens) if np.isfinite(dens).any() else 1.0
+        hax.set_ylim(0, max(2.0, 1.15 * top))
+        hax.set_ylabel("density", fontsize=8)
+        hax.text(0.5, 0.95, f, transform=hax.transAxes, ha="center", va="top", fontsize=9)
+        hax.tick_params(labelsize=7)
+        if i == 0:
+            hax.set_title("rank (PIT) histogram, pooled over runs; 1 = calibrated", fontsize=9)
+    if hax is not None:
+        hax.set_xlim(0, 1)
+        hax.set_xlabel("PIT of the truth under the filter marginal")
+    where = ", ".join(f"{k} = {v}" for k, v in sel.items())
+    head = title or "Calibration of the filter marginals" + (f" ({where})" if where else "")
+    fig.suptitle("\n".join(textwrap.wrap(head, _wrap_width(fig, 11))), fontsize=11)
+    _legend(fig, ax, loc="outside lower center", ncol=min(4, nf + 1))
     if path is not None:
         save(fig, path)
     return fig
@@ -159,6 +311,45 @@ def _weighted_kde(x: np.ndarray, w: np.ndarray, grid: np.ndarray):
         return None
 
 
+def _weighted_quantiles(x: np.ndarray, w: np.ndarray, qs: Sequence[float]) -> np.ndarray:
+    order = np.argsort(x)
+    c = np.cumsum(w[order]) / w.sum()
+    return x[order][np.minimum(np.searchsorted(c, qs), x.size - 1)]
+
+
+def _focus(kept: xr.Dataset, focus: str | None) -> int:
+    """Index of the filter whose marginal sets the x-range: ``focus``, else the first filter
+    with a constraint (the ``constraint`` coordinate), else the first filter."""
+    filters = [str(f) for f in kept["filter"].values]
+    if focus is not None:
+        if focus not in filters:
+            raise ParameterError("focus", f"no filter {focus!r}; filters: {', '.join(filters)}")
+        return filters.index(focus)
+    if "constraint" in kept.coords:
+        cons = [str(c) for c in kept["constraint"].values]
+        for i, c in enumerate(cons):
+            if c != "none":
+                return i
+    return 0
+
+
+def _x_range(x: np.ndarray, w: np.ndarray, truth: float) -> tuple[float, float]:
+    """The focus marginal's 0.5-99.5 % weighted quantiles widened by 3 KDE bandwidths, and the
+    truth, with a margin."""
+    ok = np.isfinite(x) & np.isfinite(w) & (w > 0)
+    x, w = x[ok], w[ok]
+    if x.size == 0:
+        return truth - 1.0, truth + 1.0
+    w = w / w.sum()
+    lo, hi = _weighted_quantiles(x, w, (0.005, 0.995))
+    sd = float(np.sqrt(w @ (x - w @ x) ** 2))
+    n_eff = 1.0 / float(np.sum(w**2))
+    bw = sd * n_eff ** (-0.2)  # Scott's factor with the effective sample size
+    lo, hi = min(lo - 3 * bw, truth), max(hi + 3 * bw, truth)
+    pad = 0.08 * (hi - lo) if hi > lo else 1.0
+    return float(lo - pad), float(hi + pad)
+
+
 def posterior_kde(
     kept: xr.Dataset,
     components: Sequence[int],
@@ -168,6 +359,8 @@ def posterior_kde(
     path: str | Path | None = None,
     n_grid: int = 400,
     title: str | None = None,
+    run: int | None = None,
+    focus: str | None = None,
 ) -> Figure:
     """Weighted Gaussian KDEs of the marginal posteriors of ``components`` at ``time``.
 
@@ -175,11 +368,17 @@ def posterior_kde(
     ----------
     kept : Dataset
         ``particles`` (filter, kept_time, particle, state), ``log_weights`` (filter, kept_time,
-        particle) and ``truth`` (kept_time, state), e.g. from :func:`cpfw.harness.kept_particles`.
+        particle) and ``truth`` (kept_time, state), e.g. from :func:`cpfw.harness.kept_particles`
+        (one run). An optional ``constraint`` coordinate along ``filter`` picks the focus.
     components : state indices, 0-based (the ``state`` coordinate)
         Panels are labelled X_{i + label_base}: ``label_base=1`` gives the paper's 1-based names
-        (state index 0 is X_1).
+        (state index 0 is X_1). Each panel names d_x and the run.
     time : kept time (model units); None takes the only kept time.
+    run : the run the particles come from (named in the panels).
+    focus : the filter whose marginal (with the truth) sets each panel's x-range; default: the
+        first constrained filter, else the first. A filter whose weights sit on one point
+        (ESS < 2) is drawn as a marked vertical line; outside the range, as an arrow at the edge
+        with its value.
     """
     kts = kept["kept_time"].values
     if time is None:
@@ -193,45 +392,74 @@ def posterior_kde(
     bad = [c for c in components if not 0 <= int(c) < d_x]
     if bad:
         raise ParameterError("components", f"state indices must lie in 0..{d_x - 1}, got {bad}")
+    fi = _focus(kept, focus)
     n = len(components)
     cols = min(n, 2) if n > 1 else 1
     rows = int(np.ceil(n / cols))
-    fig = _figure(4.2 * cols, 3.2 * rows)
+    fig = _figure(4.4 * cols, 3.0 * rows + 1.2)
     axes = fig.subplots(rows, cols, squeeze=False).ravel()
     filters = [str(f) for f in kept["filter"].values]
+    which = f"one run: run {run}" if run is not None else "one run"
     for ax, c in zip(axes, components, strict=False):
         c = int(c)
         xs = kept["particles"].values[:, k, :, c]
         ws = np.exp(kept["log_weights"].values[:, k, :])
         truth = float(kept["truth"].values[k, c])
-        finite = xs[np.isfinite(xs)]
-        lo = min(finite.min(), truth) if finite.size else truth - 1
-        hi = max(finite.max(), truth) if finite.size else truth + 1
-        pad = 0.25 * (hi - lo) + 0.5
-        grid = np.linspace(lo - pad, hi + pad, n_grid)
+        lo, hi = _x_range(xs[fi], ws[fi], truth)
+        grid = np.linspace(lo, hi, n_grid)
+        masses = []
         for i, f in enumerate(filters):
             dens = _weighted_kde(xs[i], ws[i], grid)
             if dens is None:
-                ok = np.isfinite(xs[i]) & np.isfinite(ws[i])
-                w = ws[i][ok] / ws[i][ok].sum()
-                ax.axvline(
-                    float(w @ xs[i][ok]), color=f"C{i}", lw=2, label=f"{f} (point mass, ESS < 2)"
-                )
+                ok = np.isfinite(xs[i]) & np.isfinite(ws[i]) & (ws[i] > 0)
+                if ok.any():
+                    w = ws[i][ok] / ws[i][ok].sum()
+                    masses.append((i, f, float(w @ xs[i][ok])))
             else:
                 ax.plot(grid, dens, color=f"C{i}", label=f)
         ax.axvline(truth, color="k", ls="--", lw=1.2, label="true value")
-        ax.set_title(f"X_{c + label_base}")
+        ax.set_xlim(lo, hi)
+        top = ax.get_ylim()[1]
+        for j, (i, f, v) in enumerate(masses):
+            lab = f"{f} (point mass, ESS < 2)"
+            if lo <= v <= hi:
+                ax.axvline(v, color=f"C{i}", lw=2, label=lab)
+                ax.plot([v], [top * (0.92 - 0.08 * j)], marker="v", color=f"C{i}", ms=7)
+            else:  # outside the range: an arrow at the edge, with the value
+                edge, ha, arrow = (hi, "right", "→") if v > hi else (lo, "left", "←")
+                ax.axvline(edge, color=f"C{i}", lw=2, label=lab)
+                ax.text(
+                    edge,
+                    top * (0.9 - 0.1 * j),
+                    f"{f}: point mass at {v:.3g} {arrow}" if v > hi else f"{arrow} {f} at {v:.3g}",
+                    color=f"C{i}",
+                    ha=ha,
+                    va="top",
+                    fontsize=7,
+                )
+        ax.set_ylim(0, top)
+        ax.set_title(f"X_{c + label_base}  (d_x = {d_x}, {which})", fontsize=9)
         ax.set_xlabel("value")
         ax.set_ylabel("density")
         ax.grid(alpha=0.3)
     for ax in axes[n:]:
         ax.set_visible(False)
-    axes[0].legend(fontsize=8)
-    fig.suptitle(
-        "\n".join(textwrap.wrap(title or "", 80))
-        or f"Marginal posteriors at t = {kts[k]:g} (weighted Gaussian KDE)",
-        fontsize=11,
+    handles, labels = {}, []
+    for ax in axes[:n]:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in handles:
+                handles[lab] = h
+                labels.append(lab)
+    fig.legend(
+        [handles[lab] for lab in labels],
+        labels,
+        loc="outside lower center",
+        ncol=min(len(labels), 4),
+        fontsize=8,
+        frameon=False,
     )
+    head = title or f"Marginal posteriors at t = {kts[k]:g} (weighted Gaussian KDE)"
+    fig.suptitle("\n".join(textwrap.wrap(head, _wrap_width(fig, 11))), fontsize=11)
     if path is not None:
         save(fig, path)
     return fig

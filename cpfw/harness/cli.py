@@ -88,9 +88,9 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_plot(args) -> int:
-    from .reproduce import plot_dir
+    from .reproduce import plot_any
 
-    for p in plot_dir(args.dir):
+    for p in plot_any(args.dir, name="DIR"):
         print(f"wrote {p}")
     return 0
 
@@ -136,7 +136,11 @@ def _add_commands(sub) -> None:
     _add_exec_args(r)
     r.set_defaults(func=_cmd_run)
     p = sub.add_parser("plot", help="draw the figures of an experiment directory (PNG)")
-    p.add_argument("dir", help="an experiment directory written by cpfw run")
+    p.add_argument(
+        "dir",
+        metavar="DIR",
+        help="an experiment directory (cpfw run) or a directory of them (cpfw reproduce)",
+    )
     p.set_defaults(func=_cmd_plot)
     q = sub.add_parser("reproduce", help="run a published experiment and draw its figures")
     q.add_argument("experiment", choices=sorted(EXPERIMENTS), help="which experiment")
@@ -144,6 +148,9 @@ def _add_commands(sub) -> None:
     q.add_argument("--out", default=None, help="output directory (default: ./<experiment>[-quick])")
     _add_exec_args(q)
     q.set_defaults(func=_cmd_reproduce)
+    from .export import add_export_command
+
+    add_export_command(sub)
 
 
 def register_commands() -> None:

@@ -69,7 +69,7 @@ def filter_coords(spec: Any) -> dict[str, tuple[str, np.ndarray, dict]]:
         "kernel": ("filter", np.asarray(kernel, dtype=object), {}),
     }
     if "N" not in dims:
-        out["N"] = ("filter", np.asarray(n, dtype=np.int64), {"missing_value": -1})
+        out["N"] = ("filter", np.asarray(n, dtype=np.int64), {"comment": "-1: not known"})
     for name, (dim, values, attrs) in list(out.items()):
         if name in dims:  # a sweep dim of that name already says it
             del out[name]

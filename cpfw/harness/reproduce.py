@@ -10,9 +10,12 @@ Output layout (``out``)::
 
     out/fig1/            the Fig. 1 experiment directory (spec.json, cells/, results.nc)
     out/fig2/            the Fig. 2 experiment directory (cells keep the particles at t_75)
-    out/fig1_nmse.png    NMSE against d_x, mean and +-1 std band per filter
+    out/fig1_nmse.png    NMSE against d_x, mean and +-1 standard error of the mean per filter
     out/fig1_rmse.png    RMSE against time at the largest d_x
+    out/fig1_calibration.png, out/fig2_calibration.png   coverage and rank histograms
     out/fig2_posteriors.png
+
+``cpfw.load(out)`` gives both experiments as an ``xarray.DataTree`` (groups ``fig1``, ``fig2``).
 """
 
 from __future__ import annotations
@@ -21,11 +24,12 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import xarray as xr
 
 from ..errors import ParameterError
 
-__all__ = ["EXPERIMENTS", "spec_path", "reproduce", "plot_dir"]
+__all__ = ["EXPERIMENTS", "spec_path", "reproduce", "plot_dir", "plot_any"]
 
 EXPERIMENTS = {"erdogan2026": ("erdogan2026_fig1", "erdogan2026_fig2")}
 
@@ -46,7 +50,9 @@ def plot_dir(out: str | Path, prefix: str = "") -> list[Path]:
     ``plot.kde`` (default: run 0, the first kept time, the first four components).
     """
     from .. import plot
-    from .store import kept_particles, load, read_dir_spec
+    from .filter_coords import filter_coords
+    from .store import kept_particles, read_dir_spec
+    from .tree import load
 
     out = Path(out)
     spec = read_dir_spec(out)
@@ -68,6 +74,18 @@ def plot_dir(out: str | Path, prefix: str = "") -> list[Path]:
         p = out.parent / f"{pre}rmse.png" if prefix else out / "rmse.png"
         plot.rmse_vs_time(res, path=p, **at)
         paths.append(p)
+    if "coverage" in res and np.isfinite(res["coverage"].values).any():
+        at = {d: res[d].values[-1] for d in dims}
+        p = out.parent / f"{pre}calibration.png" if prefix else out / "calibration.png"
+        where = ", ".join(f"{d} = {v}" for d, v in at.items())
+        plot.calibration(
+            res,
+            path=p,
+            title=f"{title or 'Calibration'}: coverage and rank histograms"
+            + (f" ({where})" if where else ""),
+            **at,
+        )
+        paths.append(p)
     if spec.output.get("keep") == "particles":
         kde = dict(spec.plot.get("kde", {}))
         base = int(kde.get("component_base", 1))
@@ -75,7 +93,15 @@ def plot_dir(out: str | Path, prefix: str = "") -> list[Path]:
         point = dict(kde.get("point", {}))
         for d in dims:
             point.setdefault(d, spec.sweeps[d].values[-1])
-        kept = kept_particles(out, run=int(kde.get("run", 0)), **point)
+        run = int(kde.get("run", 0))
+        kept = kept_particles(out, run=run, **point)
+        coords = filter_coords(spec)
+        if "constraint" in coords:
+            _, values, _ = coords["constraint"]
+            cons = dict(zip(spec.filters, values, strict=True))
+            kept = kept.assign_coords(
+                constraint=("filter", [cons[str(f)] for f in kept["filter"].values])
+            )
         if comps is None:
             comps = list(range(base, base + min(4, kept.sizes["state"])))
         n = kde.get("n", spec.output["particle_times"][0])
@@ -87,9 +113,37 @@ def plot_dir(out: str | Path, prefix: str = "") -> list[Path]:
             time=time,
             label_base=base,
             path=p,
-            title=(title + f"\n(t_{n} = {time:g})") if title else None,
+            title=(title + f" (t_{n} = {time:g})") if title else None,
+            run=run,
         )
         paths.append(p)
+    return paths
+
+
+def plot_any(path: str | Path, *, name: str = "DIR") -> list[Path]:
+    """:func:`plot_dir` on an experiment directory, or on each experiment of a directory of
+    experiments (figures ``<experiment>_nmse.png`` ... next to them, as ``reproduce`` writes).
+
+    ``name``: the argument named in errors (as the user typed it).
+    """
+    from ..errors import ParameterError
+    from .tree import experiment_dirs, is_experiment
+
+    p = Path(path)
+    if is_experiment(p):
+        if not (p / "results.nc").is_file():
+            raise ParameterError(name, f"{str(path)!r} has no results.nc yet")
+        return plot_dir(p)
+    subs = experiment_dirs(p)
+    if not subs:
+        what = "does not exist" if not p.exists() else "holds no experiment (no spec.json)"
+        raise ParameterError(
+            name, f"{str(path)!r} {what}: give an experiment directory or a directory of them"
+        )
+    paths: list[Path] = []
+    for sub in subs:
+        if (sub / "results.nc").is_file():
+            paths += plot_dir(sub, prefix=sub.name)
     return paths
 
 

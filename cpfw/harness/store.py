@@ -276,7 +276,9 @@ def kept_particles(out: str | Path, run: int = 0, **point) -> xr.Dataset:
         with open_cell(out, label, run, **point) as c:
             if "particles" not in c:
                 continue
-            parts.append(c[["particles", "log_weights"]].load())
+            part = c[["particles", "log_weights"]].load()
+            # filters with different N: pad the shorter ones with NaN along ``particle``
+            parts.append(part.assign_coords(particle=np.arange(part.sizes["particle"])))
             truth = c["truth_kept"].load()
             labels.append(label)
     if not parts:

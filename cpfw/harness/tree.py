@@ -16,6 +16,7 @@ Errors name the argument (``path``) and the path as it was typed.
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,41 @@ __all__ = ["load", "load_estimates", "is_experiment", "experiment_dirs", "ESTIMA
 
 #: Variables of a cell file that :func:`load_estimates` gathers (those present).
 ESTIMATES = ("mean", "var", "truth", "particles", "log_weights", "truth_kept")
+
+
+_READ_LOCK = threading.Lock()  # netCDF4 / HDF5 are not thread-safe (dask reads in threads)
+
+
+def _read(path: Path, name: str) -> np.ndarray:
+    """One variable of a cell file, read and the file closed again (no handle is kept)."""
+    with _READ_LOCK, xr.open_dataset(path, engine="netcdf4") as ds:
+        return ds[name].values
+
+
+def _lazy_cell(path: Path) -> xr.Dataset | None:
+    """The estimate variables of a cell file as dask arrays (one chunk each), or None.
+
+    Only the metadata is read here; each chunk opens the file, reads its variable and closes it
+    when computed, so no file stays open between reads.
+    """
+    import dask
+    import dask.array
+
+    with _READ_LOCK, xr.open_dataset(path, engine="netcdf4") as ds:
+        names = [v for v in ESTIMATES if v in ds]
+        if not names:
+            return None
+        meta = {v: (ds[v].dims, ds[v].shape, ds[v].dtype) for v in names}
+        coords = {c: np.round(ds[c].values, 12) for c in ("time", "kept_time") if c in ds.coords}
+        sizes = dict(ds.sizes)
+    data = {
+        v: (dims, dask.array.from_delayed(dask.delayed(_read)(path, v), shape, dtype=dtype))
+        for v, (dims, shape, dtype) in meta.items()
+    }
+    coords["state"] = np.arange(sizes["state"])
+    if "particle" in sizes:
+        coords["particle"] = np.arange(sizes["particle"])
+    return xr.Dataset(data, coords=coords)
 
 
 def is_experiment(path: Path) -> bool:
@@ -92,8 +128,9 @@ def load(path: str | Path, *, name: str = "path") -> xr.Dataset | xr.DataTree:
 def load_estimates(path: str | Path, *, name: str = "path") -> xr.Dataset:
     """The kept estimates of every cell of an experiment, lazily (dask arrays).
 
-    Nothing is read until a value is used: each cell file is opened with ``chunks={}`` (one dask
-    chunk per variable and cell) and the cells are stacked without loading them.
+    Nothing but the cells' metadata is read until a value is used: each variable of each cell is
+    one dask chunk that opens the cell file, reads that variable and closes the file again (so
+    no file handle stays open), and the cells are stacked without loading them.
 
     Returns
     -------
@@ -135,17 +172,9 @@ def load_estimates(path: str | Path, *, name: str = "path") -> xr.Dataset:
                 f = cell_path(p, spec, CellKey(label, mp, fp, run))
                 if not f.is_file():
                     continue
-                ds = xr.open_dataset(f, engine="netcdf4", chunks={})
-                keep = [v for v in ESTIMATES if v in ds]
-                if not keep:
-                    ds.close()
+                ds = _lazy_cell(f)
+                if ds is None:
                     continue
-                ds = ds[keep]
-                for c in ("time", "kept_time"):
-                    if c in ds.coords:
-                        ds = ds.assign_coords({c: np.round(ds[c].values, 12)})
-                if "particle" in ds.dims:
-                    ds = ds.assign_coords(particle=np.arange(ds.sizes["particle"]))
                 opened[(label, run, point)] = ds
     if not opened:
         raise ParameterError(name, f"{shown!r} holds no cell with kept estimates")

@@ -1,4 +1,5 @@
-"""cpfw.plot: the band is mean +- 1 std over runs, the KDE uses the weights, the truth is marked."""
+"""cpfw.plot: the band is mean +- 1 s.e.m. (or a quantile band) over runs and the legend says so;
+the KDE uses the weights, the truth is marked, x-ranges follow the focus marginal."""
 
 import numpy as np
 import pytest
@@ -26,22 +27,40 @@ def results(rng):
     )
 
 
-def test_nmse_band_is_mean_and_std_over_runs(tmp_path):
+def test_nmse_band_is_mean_and_sem_over_runs(tmp_path):
     ds = results(np.random.default_rng(0))
     fig = plot.nmse_vs(ds, "d_x", path=tmp_path / "nmse.png")
     ax = fig.axes[0]
     lines = ax.get_lines()
-    assert [ln.get_label() for ln in lines] == ["A", "B (1 runs failed)"]
+    assert [ln.get_label() for ln in lines] == ["A", "B (1 runs failed)", "NMSE = 1: no skill"]
+    assert lines[2].get_ydata()[0] == 1.0
     nmse = ds["nmse"].values
-    for i, line in enumerate(lines):
+    for i, line in enumerate(lines[:2]):
         np.testing.assert_allclose(line.get_xdata(), [10, 20, 30])
         np.testing.assert_allclose(line.get_ydata(), np.nanmean(nmse[i], axis=0))
     bands = [c for c in ax.collections if isinstance(c, PolyCollection)]
     verts = bands[1].get_paths()[0].vertices
-    std = np.nanstd(nmse[1], axis=0, ddof=1)
+    n = np.isfinite(nmse[1]).sum(axis=0)  # 5, 4, 5 runs
+    sem = np.nanstd(nmse[1], axis=0, ddof=1) / np.sqrt(n)
     mean = np.nanmean(nmse[1], axis=0)
-    np.testing.assert_allclose(verts[1:4, 1], mean - std)  # lower edge of the band
+    np.testing.assert_allclose(verts[1:4, 1], mean - sem)  # lower edge of the band
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert legend[-1] == "line: mean, band: ±1 standard error of the mean over 5 runs"
+    assert not ax.get_legend()  # the legend is outside the axes
     assert (tmp_path / "nmse.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_quantile_band():
+    ds = results(np.random.default_rng(0))
+    fig = plot.nmse_vs(ds, "d_x", band="quantile")
+    ax = fig.axes[0]
+    a = ds["nmse"].values[0]
+    np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), np.median(a, axis=0))
+    verts = [c for c in ax.collections if isinstance(c, PolyCollection)][0].get_paths()[0].vertices
+    np.testing.assert_allclose(verts[1:4, 1], np.quantile(a, 0.1, axis=0))
+    assert np.all(verts[:, 1] > 0)  # never below zero for a positive metric
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert legend[-1] == "line: median, band: 10–90 % quantiles over 5 runs"
 
 
 def test_rmse_vs_time_needs_a_point():
@@ -76,9 +95,10 @@ def test_posterior_kde_uses_weights_and_marks_truth(tmp_path):
     logw = np.where(x_b > 3.0, 0.0, -8.0)
     logw -= np.log(np.exp(logw).sum())
     ds["log_weights"].values[1, 0] = logw
-    fig = plot.posterior_kde(ds, [0, 2], path=tmp_path / "kde.png")
+    # B sets the x-range here (the focus), so its whole KDE is on the grid
+    fig = plot.posterior_kde(ds, [0, 2], path=tmp_path / "kde.png", focus="B")
     ax = fig.axes[0]
-    assert ax.get_title() == "X_1"
+    assert ax.get_title() == "X_1  (d_x = 3, one run)"
     curves = {ln.get_label(): ln for ln in ax.get_lines()}
     truth = curves["true value"]
     assert truth.get_xdata()[0] == 0.5
@@ -93,8 +113,10 @@ def test_posterior_kde_uses_weights_and_marks_truth(tmp_path):
     # a KDE keeps the weighted mean (about 3.8 here, against 3.0 without the weights)
     assert np.trapezoid(grid * dens, grid) == pytest.approx(w @ x_b, abs=0.02)
     assert abs(w @ x_b - x_b.mean()) > 0.5
-    assert abs(grid[np.argmax(curves["A"].get_ydata())]) < 0.4
-    assert fig.axes[1].get_title() == "X_3"
+    fig_a = plot.posterior_kde(ds, [0], focus="A")
+    a = {ln.get_label(): ln for ln in fig_a.axes[0].get_lines()}["A"]
+    assert abs(a.get_xdata()[np.argmax(a.get_ydata())]) < 0.4
+    assert fig.axes[1].get_title() == "X_3  (d_x = 3, one run)"
     assert (tmp_path / "kde.png").read_bytes()[:4] == b"\x89PNG"
 
 
@@ -105,9 +127,31 @@ def test_posterior_kde_point_mass_and_bad_components():
     ds = kept(rng, lw)
     fig = plot.posterior_kde(ds, [1], label_base=0)
     labels = [ln.get_label() for ln in fig.axes[0].get_lines()]
-    assert "B (point mass, ESS < 2)" in labels and fig.axes[0].get_title() == "X_1"
+    assert "B (point mass, ESS < 2)" in labels
+    assert fig.axes[0].get_title() == "X_1  (d_x = 3, one run)"
     marker = [ln for ln in fig.axes[0].get_lines() if ln.get_label().startswith("B")][0]
     assert marker.get_xdata()[0] == ds["particles"].values[1, 0, 7, 1]
     with pytest.raises(ParameterError) as info:
         plot.posterior_kde(ds, [3])
     assert info.value.parameter == "components"
+
+
+def test_x_range_follows_the_focus_and_marks_far_point_masses():
+    rng = np.random.default_rng(4)
+    lw = np.full(400, -np.inf)
+    lw[7] = 0.0
+    ds = kept(rng, lw)
+    ds["particles"].values[1, 0, 7, 0] = 40.0  # B's point mass, far from A's marginal
+    ds = ds.assign_coords(constraint=("filter", ["barrier", "none"]))  # A is the focus
+    fig = plot.posterior_kde(ds, [0], run=3)
+    ax = fig.axes[0]
+    lo, hi = ax.get_xlim()
+    xa = ds["particles"].values[0, 0, :, 0]
+    assert lo < min(xa.min(), 0.5) + 1.0 and hi < 10.0  # A and the truth, not B's 40
+    assert lo <= 0.5 <= hi
+    texts = [t.get_text() for t in ax.texts]
+    assert any("B: point mass at 40" in t for t in texts)
+    assert ax.get_title() == "X_1  (d_x = 3, one run: run 3)"
+    with pytest.raises(ParameterError) as info:
+        plot.posterior_kde(ds, [0], focus="C")
+    assert info.value.parameter == "focus"
