@@ -74,16 +74,17 @@ class WeightedSample:
     Parameters
     ----------
     x : ndarray (N, d)
-        Particles or members.
+        Particles or members (the filters' layout).
     w : ndarray (N,)
         Non-negative weights; they are normalised here (sum 1).
 
     Attributes
     ----------
-    xs : ndarray (N, d)
-        Each column sorted ascending.
-    ws, cdf : ndarray (N, d)
-        The weights in that order and their cumulative sums (last row 1).
+    xs : ndarray (d, N)
+        Component-major: row j is component j of the sample, sorted ascending (a contiguous
+        row sort is about twice as fast as a strided column sort).
+    ws, cdf : ndarray (d, N)
+        The weights in that order and their cumulative sums (last column 1).
     """
 
     xs: np.ndarray
@@ -100,11 +101,12 @@ class WeightedSample:
         total = w.sum()
         if not np.isfinite(total) or total <= 0 or np.any(w < 0):
             raise ParameterError("w", "weights must be non-negative with a positive finite sum")
-        order = np.argsort(x, axis=0, kind="stable")
-        xs = np.take_along_axis(x, order, axis=0)
+        xt = np.ascontiguousarray(x.T)
+        order = np.argsort(xt, axis=1)  # the order among ties does not change any score
+        xs = np.take_along_axis(xt, order, axis=1)
         ws = (w / total)[order]
-        cdf = np.cumsum(ws, axis=0)
-        cdf[-1] = 1.0
+        cdf = np.cumsum(ws, axis=1)
+        cdf[:, -1] = 1.0
         object.__setattr__(self, "xs", xs)
         object.__setattr__(self, "ws", ws)
         object.__setattr__(self, "cdf", cdf)
@@ -115,9 +117,9 @@ def crps(s: WeightedSample, y: np.ndarray) -> np.ndarray:
 
     sum_i w_i |x_i - y| - sum_k w_(k) x_(k) (2 C_k - w_(k) - 1) (see the module docstring).
     """
-    y = np.asarray(y, dtype=float)
-    spread = np.sum(s.ws * s.xs * (2.0 * s.cdf - s.ws - 1.0), axis=0)
-    return np.sum(s.ws * np.abs(s.xs - y), axis=0) - spread
+    y = np.asarray(y, dtype=float)[:, None]
+    spread = np.sum(s.ws * s.xs * (2.0 * s.cdf - s.ws - 1.0), axis=1)
+    return np.sum(s.ws * np.abs(s.xs - y), axis=1) - spread
 
 
 def crps_gaussian(mean, std, y) -> np.ndarray:
@@ -130,16 +132,16 @@ def crps_gaussian(mean, std, y) -> np.ndarray:
 
 def pit(s: WeightedSample, y: np.ndarray, u: np.ndarray) -> np.ndarray:
     """PIT values (d,): weight strictly below ``y`` plus ``u`` (d,) times the weight equal to it."""
-    y = np.asarray(y, dtype=float)
-    below = np.sum(s.ws * (s.xs < y), axis=0)
-    tied = np.sum(s.ws * (s.xs == y), axis=0)
+    y = np.asarray(y, dtype=float)[:, None]
+    below = np.sum(s.ws * (s.xs < y), axis=1)
+    tied = np.sum(s.ws * (s.xs == y), axis=1)
     return below + u * tied
 
 
 def _quantile(s: WeightedSample, p: float) -> np.ndarray:
     """Weighted quantile (d,): min{x_(k) : C_k >= p} (the generalised inverse of the CDF)."""
-    k = np.minimum(np.sum(s.cdf < p - 1e-12, axis=0), s.xs.shape[0] - 1)
-    return np.take_along_axis(s.xs, k[None, :], axis=0)[0]
+    k = np.minimum(np.sum(s.cdf < p - 1e-12, axis=1), s.xs.shape[1] - 1)
+    return np.take_along_axis(s.xs, k[:, None], axis=1)[:, 0]
 
 
 def central_interval(s: WeightedSample, level: float) -> tuple[np.ndarray, np.ndarray]:

@@ -165,8 +165,12 @@ def compare(
     -------
     xarray.Dataset
         dims ``filter``, ``run``, the sweep dims, ``time``: ``nmse``, ``rmse``, ``ess``,
-        ``runtime``, ``failed``, ``n_collapsed``, ``error``; the spec as the JSON attributes
-        ``spec`` and ``config`` (DESIGN.md section 4).
+        ``runtime``, ``failed``, ``n_collapsed``, ``error``; the scores ``crps``,
+        ``crps_time``, ``coverage`` (``level``), ``rank_hist`` (``pit_bin``),
+        ``log_likelihood`` and ``compile_time`` (docs/method.md#calibration-scores); the filter
+        coordinates ``plugin``, ``constraint``, ``N``, ``kernel``; the spec as the JSON
+        attributes ``spec`` and ``config`` (DESIGN.md section 4) and the provenance attributes
+        of :mod:`cpfw.harness.provenance`.
     """
     spec = load_spec(spec)
     if not (executor in EXECUTORS or isinstance(executor, str) and "://" in executor) and not (

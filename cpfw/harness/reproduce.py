@@ -46,8 +46,10 @@ def plot_dir(out: str | Path, prefix: str = "") -> list[Path]:
     """Draw what an experiment directory's spec asks for (``[plot]``) and return the PNG paths.
 
     NMSE against ``plot.nmse_vs`` (default: the only sweep dim), RMSE against time (other sweep
-    dims at their last value, or ``plot.rmse_at``), and with kept particles the KDE panel of
-    ``plot.kde`` (default: run 0, the first kept time, the first four components).
+    dims at their last value, or ``plot.rmse_at``), the calibration figure (coverage and rank
+    histograms at the last value of every sweep dim) when the cells carry scores, and with kept
+    particles the KDE panel of ``plot.kde`` (default: run 0, the first kept time, the first four
+    components; the x-ranges follow the first constrained filter).
     """
     from .. import plot
     from .filter_coords import filter_coords

@@ -83,7 +83,7 @@ def test_coverage_of_a_weighted_sample_is_nominal():
     x = 2.0 * rng.standard_normal(N)
     w = np.exp(-0.5 * x**2 + 0.5 * (x / 2.0) ** 2)
     ess = w.sum() ** 2 / np.sum(w**2)
-    s = WeightedSample(np.repeat(x[:, None], T, axis=1), w)  # one sample, T truths
+    s = WeightedSample(x[:, None], w)  # one sample (d = 1), scored against T truths
     y = rng.standard_normal(T)
     for level in scores.LEVELS:
         lo, hi = scores.central_interval(s, level)
