@@ -174,7 +174,7 @@ def nmse_vs(
     if dim not in sweep:
         raise ParameterError("dim", f"{dim!r} is not a sweep dim; sweep dims: {sweep}")
     da = select_point(ds["nmse"], ("filter", "run", dim), sel).transpose("filter", "run", dim)
-    fig = _figure(7.6, 4.2)
+    fig = _figure(6.8, 4.8)
     ax = fig.add_subplot()
     x = ds[dim].values
     colors = [f"C{i}" for i in range(da.sizes["filter"])]
@@ -185,9 +185,9 @@ def nmse_vs(
     ax.set_ylabel("NMSE")
     if logy:
         ax.set_yscale("log")
-    _title(ax, title or f"NMSE against {dim}", width=_wrap_width(fig, 10) * 2 // 3)
+    _title(ax, title or f"NMSE against {dim}", width=_wrap_width(fig, 10))
     ax.grid(alpha=0.3)
-    _legend(fig, ax, [_band_handle(band, da.sizes["run"])])
+    _legend(fig, ax, [_band_handle(band, da.sizes["run"])], loc="outside lower center", ncol=2)
     if path is not None:
         save(fig, path)
     return fig
@@ -204,7 +204,7 @@ def rmse_vs_time(
     """RMSE against time per filter with a band over runs (sweep dims selected with ``sel``)."""
     _check_band(band)
     da = select_point(ds["rmse"], ("filter", "run", "time"), sel).transpose("filter", "run", "time")
-    fig = _figure(7.6, 4.2)
+    fig = _figure(6.8, 4.8)
     ax = fig.add_subplot()
     t = ds["time"].values
     for i, f in enumerate(da["filter"].values):
@@ -214,7 +214,7 @@ def rmse_vs_time(
     where = ", ".join(f"{k}={v}" for k, v in sel.items())
     _title(ax, title or ("RMSE against time" + (f" ({where})" if where else "")))
     ax.grid(alpha=0.3)
-    _legend(fig, ax, [_band_handle(band, da.sizes["run"])])
+    _legend(fig, ax, [_band_handle(band, da.sizes["run"])], loc="outside lower center", ncol=2)
     if path is not None:
         save(fig, path)
     return fig
@@ -431,7 +431,9 @@ def posterior_kde(
                 ax.text(
                     edge,
                     top * (0.9 - 0.1 * j),
-                    f"{f}: point mass at {v:.3g} {arrow}" if v > hi else f"{arrow} {f} at {v:.3g}",
+                    f"{f}: point mass at {v:.3g} {arrow}"
+                    if v > hi
+                    else f"{arrow} {f}: point mass at {v:.3g}",
                     color=f"C{i}",
                     ha=ha,
                     va="top",

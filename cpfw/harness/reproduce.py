@@ -80,11 +80,12 @@ def plot_dir(out: str | Path, prefix: str = "") -> list[Path]:
         at = {d: res[d].values[-1] for d in dims}
         p = out.parent / f"{pre}calibration.png" if prefix else out / "calibration.png"
         where = ", ".join(f"{d} = {v}" for d, v in at.items())
+        runs = res.sizes["run"]
         plot.calibration(
             res,
             path=p,
-            title=f"{title or 'Calibration'}: coverage and rank histograms"
-            + (f" ({where})" if where else ""),
+            title=f"Calibration of the filter marginals ({where + ', ' if where else ''}"
+            f"{runs} run{'s' if runs > 1 else ''})",
             **at,
         )
         paths.append(p)

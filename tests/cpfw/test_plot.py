@@ -155,3 +155,34 @@ def test_x_range_follows_the_focus_and_marks_far_point_masses():
     with pytest.raises(ParameterError) as info:
         plot.posterior_kde(ds, [0], focus="C")
     assert info.value.parameter == "focus"
+
+
+def test_calibration_figure_shows_coverage_and_rank_histograms():
+    rng = np.random.default_rng(5)
+    cov = rng.uniform(0.2, 0.9, size=(2, 4, 2))
+    hist = rng.integers(0, 50, size=(2, 4, 10))
+    ds = xr.Dataset(
+        {
+            "coverage": (("filter", "run", "level"), cov),
+            "rank_hist": (("filter", "run", "pit_bin"), hist),
+        },
+        coords={
+            "filter": ["A", "B"],
+            "run": np.arange(4),
+            "level": [0.5, 0.9],
+            "pit_bin": (np.arange(10) + 0.5) / 10,
+        },
+    )
+    fig = plot.calibration(ds)
+    ax = fig.axes[0]
+    diag = ax.get_lines()[0]
+    assert diag.get_label().startswith("calibrated")
+    bars_b = [c for c in ax.containers if c.get_label() == "B"][0]  # points with error bars
+    np.testing.assert_allclose(bars_b.lines[0].get_ydata(), cov[1].mean(axis=0))
+    np.testing.assert_allclose(bars_b.lines[0].get_xdata(), [0.5, 0.9])
+    bars = [p.get_height() for p in fig.axes[2].patches]  # B's rank histogram, as a density
+    counts = hist[1].sum(axis=0)
+    np.testing.assert_allclose(bars, counts / counts.sum() * 10)
+    with pytest.raises(ParameterError) as info:
+        plot.calibration(ds.drop_vars("coverage"))
+    assert info.value.parameter == "ds"
