@@ -247,14 +247,14 @@ def test_export_round_trips(root, tmp_path):
     )  # N and d_x turn float in the union (fig2 has no d_x column)
 
 
-def test_parquet_export(root, tmp_path):
-    try:
-        import pyarrow  # noqa: F401
-    except ImportError:
+def test_parquet_export(root, tmp_path, monkeypatch):
+    with monkeypatch.context() as m:  # without pyarrow, --parquet is refused before any work
+        m.setitem(sys.modules, "pyarrow", None)
         with pytest.raises(ParameterError) as info:
             export(root / "fig1", parquet=tmp_path / "m.parquet")
         assert info.value.parameter == "--parquet" and "pyarrow" in str(info.value)
-        pytest.skip("pyarrow is not installed: --parquet refuses cleanly (checked)")
+        assert not (tmp_path / "m.parquet").exists()
+    pytest.importorskip("pyarrow", reason="the optional extra cpfw[parquet] is not installed")
     df = export(root / "fig1", parquet=tmp_path / "m.parquet")
     back = pd.read_parquet(tmp_path / "m.parquet")
     pd.testing.assert_frame_equal(back, df)
