@@ -7,7 +7,9 @@ numbers (DESIGN.md sections 3 and 5):
   run)``, spawned into a model stream (H, observed indices, spin-up) and a simulation stream (truth
   and noise); every filter of that run rebuilds the same data from it;
 - filter ``label`` draws from ``keyed_seed_sequence(seed, "filter", *model_point, *filter_point, run,
-  label)``, so adding a filter, reordering filters or changing the executor changes no other number.
+  label)``, so adding a filter, reordering filters or changing the executor changes no other number;
+- the PIT's tie-breaking uniforms of the calibration scores draw from the same key with the role
+  ``"scores"`` (:func:`score_stream`), so scoring moves no filter number.
 
 A cell that raises returns a Dataset with ``failed = 1`` and the traceback text in ``error``.
 """
@@ -130,9 +132,10 @@ def run_cell(spec_json: str, key: CellKey) -> xr.Dataset:
     ``compile_time``; see :mod:`cpfw.harness.warmup`), ``failed``, ``n_collapsed``, ``error``
     (traceback text, "" when the cell succeeded), per-time ``rmse`` and ``ess`` (NaN for
     non-particle filters), the scores of :class:`cpfw.scores.ScoreCollector` (``crps``,
-    ``crps_time``, ``coverage`` over ``level``, ``rank_hist`` over ``pit_bin``) and
-    ``log_likelihood`` (the filter's log marginal likelihood estimate), and with ``keep`` = "estimates"/"particles" the ``mean``, ``var`` and
-    ``truth`` (time, state), plus ``particles``/``log_weights`` and ``truth_kept`` at the kept times.
+    ``crps_time``, ``coverage`` over ``level``, ``rank_hist`` over ``pit_bin``; scoring time is
+    not in ``runtime``), ``log_likelihood`` (the filter's log marginal likelihood estimate), and
+    with ``keep`` = "estimates"/"particles" the ``mean``, ``var`` and ``truth`` (time, state),
+    plus ``particles``/``log_weights`` and ``truth_kept`` at the kept times.
     """
     from ..metrics import nmse, rmse
 
