@@ -262,7 +262,8 @@ def calibration(
     ax.set_aspect("equal")
     ax.set_xlabel("nominal level of the central interval")
     ax.set_ylabel("coverage (fraction of components × times)")
-    ax.set_title(f"coverage, mean ± 1 s.e.m. over {cov.sizes['run']} runs", fontsize=9)
+    runs = cov.sizes["run"]
+    ax.set_title(f"coverage, mean ± 1 s.e.m. over {runs} run{'s' if runs > 1 else ''}", fontsize=9)
     ax.grid(alpha=0.3)
     bins = hist["pit_bin"].values
     width = 1.0 / bins.size
