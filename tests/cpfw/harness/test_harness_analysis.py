@@ -155,7 +155,11 @@ def test_every_cell_carries_its_scores(root):
         ds["rank_hist"].sum("pit_bin").values,
         np.broadcast_to(10 * ds["d_x"].values, (3, 2, 2)),
     )
-    assert np.all(np.isfinite(ds["log_likelihood"])) and np.all(ds["compile_time"] >= 0)
+    assert np.all(np.isfinite(ds["log_likelihood"]))
+    # the JIT warm-up runs once per process and (filter, sweep point): in the first run's cells
+    # (cells run run-major), and is left out of runtime
+    ct = ds["compile_time"]
+    assert np.all(ct.sel(run=0) > 0) and np.all(ct.sel(run=1) == 0)
     for name in ("crps", "coverage", "rank_hist", "log_likelihood"):
         assert ds[name].attrs["long_name"]
     # one cell rebuilt: same NMSE and log-likelihood; its CRPS at the kept time equals the score
