@@ -1,4 +1,4 @@
-"""A base class for continuous-discrete models with a linear-Gaussian observation model.
+"""A base class for continuous-discrete models (linear-Gaussian observations unless told otherwise).
 
 Concrete models (plugins) subclass :class:`SDEModel` and supply the drift, diffusion, prior and
 initial truth; this class owns observation times, the step count of a window and the observation
@@ -49,15 +49,29 @@ class SDEModel:
     #: Positions of the observed components on the geometry (len d_y), when it has one.
     obs_positions: np.ndarray | None = None
 
-    def __init__(self, *, times: np.ndarray, h: float, H, R, d_x: int):
+    def __init__(self, *, times: np.ndarray, h: float, H=None, R=None, d_x: int, obs=None):
         self.times = np.asarray(times, dtype=float)
         self.h = check_positive("h", h)
-        self.obs = LinearGaussianObservation(H, R, d_x)
+        # ``obs``: any observation model of cpfw.obs_models (nonlinear mean, Student-t noise);
+        # without one, the linear-Gaussian y = H x + N(0, R).
+        self.obs = LinearGaussianObservation(H, R, d_x) if obs is None else obs
 
     # -- observation model ---------------------------------------------------------------------
     @property
-    def H(self) -> np.ndarray:
-        return self.obs.H
+    def H(self) -> np.ndarray | None:
+        """The observation matrix when m(x) = H x, else None."""
+        return getattr(self.obs, "H", None)
+
+    @property
+    def obs_noise(self) -> str:
+        """The observation density: "gaussian" or "student_t" (docs/method.md#nonlinear-observations)."""
+        return getattr(self.obs, "noise", "gaussian")
+
+    def obs_jacobian(self, x: np.ndarray) -> np.ndarray:
+        """Jm(x) for a batch (N, d_x); returns (N, d_y, d_x) (H for a linear mean)."""
+        if isinstance(self.obs, LinearGaussianObservation):
+            return np.broadcast_to(self.H, (x.shape[0], self.d_y, self.d_x))
+        return self.obs.jacobian(x)
 
     @property
     def R(self) -> np.ndarray:

@@ -41,7 +41,11 @@ from cpfw.protocols import Kernel, Model, PluginSpec, Propagation, Window
 from cpfw.validation import check_nonnegative, check_positive
 
 from .base import ConstraintBase
+from .level import ObservationLevelSet
 from .sets import ConstraintSet, LikelihoodFamily, LikelihoodSet
+
+#: Sets with a centre in observation space that the barrier moves from c_{n-1} to y_n.
+_MOVING = (LikelihoodSet, ObservationLevelSet)
 
 #: Arithmetic of a fused barrier kernel (Barrier ``precision``).
 PRECISIONS = ("auto", "double", "mixed")
@@ -207,20 +211,23 @@ class BarrierKernel:
         return LikelihoodSet(cset.idx, H, cset.W, cset.w_diag, cset.centre, cset.bound, cset.d_x)
 
     @staticmethod
-    def start_centre(lset: LikelihoodSet, x: np.ndarray, y_prev: np.ndarray | None) -> np.ndarray:
-        """c_{n-1} (d_o,): y_{n-1} on the components of C_n, H mean(x) where y_{n-1} is missing."""
+    def start_centre(lset, x: np.ndarray, y_prev: np.ndarray | None) -> np.ndarray:
+        """c_{n-1} (d_o,): y_{n-1} on the components of C_n, H mean(x) where y_{n-1} is missing.
+
+        For a nonlinear observation mean the missing components take mean_i m_o(x^i) instead
+        (``lset.mean_obs``; docs/method.md#nonlinear-observations)."""
         if y_prev is not None:
             c = np.asarray(y_prev, dtype=float)[lset.idx]
             miss = np.isnan(c)
             if not miss.any():
                 return c
-        hm = lset.H_o @ x.mean(axis=0)
+        hm = lset.mean_obs(x)
         return hm if y_prev is None else np.where(miss, hm, c)
 
     def drift(self, cset: ConstraintSet, c_start: np.ndarray | None, t0: float, t1: float):
         """The extra drift u(x, t) = -mu s s^T zeta_t grad J_t (an ExtraDrift)."""
         b, m = self.barrier, self.model
-        moving = isinstance(cset, LikelihoodSet) and c_start is not None
+        moving = isinstance(cset, _MOVING) and c_start is not None
         span = t1 - t0
 
         def u(x: np.ndarray, t: float) -> np.ndarray:
@@ -255,11 +262,12 @@ class BarrierKernel:
     ) -> np.ndarray:
         """The barrier path from ``x`` over the window (``c_start`` overrides c_{n-1})."""
         b = self.barrier
-        moving = isinstance(cset, LikelihoodSet) and b.region is None
+        moving = isinstance(cset, _MOVING) and b.region is None
         if moving and c_start is None:
             c_start = self.start_centre(cset, x, window.y_prev)
         cset = self.drift_set(cset)
-        if moving and self._fused is not None and cset.w_diag is not None:
+        fusable = isinstance(cset, LikelihoodSet) and cset.w_diag is not None
+        if moving and self._fused is not None and fusable:
             return self._fused(
                 x,
                 window.t0,
@@ -299,7 +307,7 @@ class GuidedBarrierKernel(BarrierKernel):
         Returns the end points (N, d_x) and log dP/dQ of each path (N,).
         """
         b, m = self.barrier, self.model
-        moving = isinstance(cset, LikelihoodSet) and b.region is None
+        moving = isinstance(cset, _MOVING) and b.region is None
         c_start = self.start_centre(cset, x, window.y_prev) if moving else None
         cset = self.drift_set(cset)
         t0, t1 = window.t0, window.t1

@@ -20,6 +20,7 @@ from cpfw.errors import ParameterError
 from cpfw.protocols import Model
 from cpfw.validation import check_positive
 
+from .level import ObservationFamily, family_for_model
 from .sets import Box, ConstraintSet, LikelihoodFamily
 
 __all__ = ["ConstraintBase"]
@@ -80,15 +81,16 @@ class ConstraintBase:
             self.prior_box.check_dim(model.d_x, "prior_box")
         if self.region is not None:
             self.region.check_dim(model.d_x, "region")
-        elif getattr(model, "H", None) is None:
+        elif getattr(model, "H", None) is None and getattr(model, "obs", None) is None:
             raise ParameterError(
                 "model",
-                f"the likelihood set C_n needs a linear observation mean H; {model.name!r} has none "
-                "(give region= instead)",
+                f"the likelihood set C_n needs an observation model (H, or obs with a level "
+                f"function); {model.name!r} has none (give region= instead)",
             )
 
-    def family(self, model: Model) -> LikelihoodFamily | None:
-        return None if self.region is not None else LikelihoodFamily.from_model(model, self.p)
+    def family(self, model: Model) -> LikelihoodFamily | ObservationFamily | None:
+        """The likelihood sets of ``model`` (docs/method.md#nonlinear-observations), None with a region."""
+        return None if self.region is not None else family_for_model(model, self.p)
 
     # -- C_0 and the constrained prior -------------------------------------------------------------
     def prior_set(self, model: Model) -> Box | None:

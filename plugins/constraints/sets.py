@@ -237,6 +237,10 @@ class LikelihoodSet(ConstraintSet):
         """The same set around another centre (d_o,) in observation space (the barrier's c(t))."""
         return LikelihoodSet(self.idx, self.H_o, self.W, self.w_diag, centre, self.bound, self.d_x)
 
+    def mean_obs(self, x: np.ndarray) -> np.ndarray:
+        """H_o mean(x) (d_o,): the barrier's starting centre c_0 from the particles ``x``."""
+        return self.H_o @ x.mean(axis=0)
+
     def weigh(self, r: np.ndarray) -> np.ndarray:
         """W r for residuals r (N, d_o)."""
         return r * self.w_diag if self.w_diag is not None else r @ self.W

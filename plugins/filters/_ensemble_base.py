@@ -18,6 +18,7 @@ import numpy as np
 
 from cpfw.errors import ParameterError
 from cpfw.filtering import FilterBase
+from cpfw.obs_models import gaussian_R
 from cpfw.protocols import Constraint, Kernel, Model
 from cpfw.rng import RngLike
 from cpfw.validation import check_int
@@ -117,6 +118,8 @@ class EnsembleFilter(FilterBase):
         self.infl = check_infl(infl)
         self.rot = check_rot(rot)
         self._check_model(model)
+        # a non-Gaussian observation density: its Gaussian moment match (warned; in config())
+        self._R_gauss = gaussian_R(model, f"{self.name}")
         super().__init__(model, rng=rng, kernel=kernel)
         self.ensemble = self._setup_constraint(constraint, self.N)
         self.failed = False
@@ -180,7 +183,7 @@ class EnsembleFilter(FilterBase):
         key = mask.tobytes()
         got = self._noise.get(key)
         if got is None:
-            got = ObsNoise(self.model.R, np.flatnonzero(mask))
+            got = ObsNoise(self._R_gauss, np.flatnonzero(mask))
             if len(self._noise) < 64:
                 self._noise[key] = got
         return got
@@ -262,4 +265,5 @@ class EnsembleFilter(FilterBase):
             "kernel": getattr(self.kernel, "name", type(self.kernel).__name__),
             "constraint": None if self.constraint is None else self.constraint.name,
             "constraint_params": getattr(self.constraint, "params", None),
+            "obs_moment_matched": getattr(self.model, "obs_noise", "gaussian") != "gaussian",
         }

@@ -31,6 +31,7 @@ from filterpy.kalman import EnsembleKalmanFilter
 
 from cpfw import hookimpl
 from cpfw.filtering import FilterBase
+from cpfw.obs_models import gaussian_R
 from cpfw.protocols import Kernel, Model, PluginSpec
 from cpfw.rng import RngLike
 from cpfw.validation import check_int
@@ -85,6 +86,7 @@ class FilterpyEnKF(FilterBase):
         kernel: str | Kernel | None = None,
     ):
         self.N = check_int("N", N, minimum=2)
+        self._R_gauss = gaussian_R(model, self.name)  # the moment match of a non-Gaussian density
         super().__init__(model, rng=rng, kernel=kernel)
         E = np.ascontiguousarray(model.sample_prior(self.N, self.rng), dtype=np.float64)
         x0 = E.mean(axis=0)
@@ -142,7 +144,7 @@ class FilterpyEnKF(FilterBase):
             self._obs_idx = idx
             kf.dim_z = idx.size
             kf._mean_z = np.zeros(idx.size)
-            kf.R = self.model.R[np.ix_(idx, idx)]
+            kf.R = self._R_gauss[np.ix_(idx, idx)]
             zo = z[idx]
             innov = zo - self.model.obs_mean(kf.sigmas)[:, idx].mean(axis=0)
             with _filterpy_rng(self.rng):
