@@ -1,0 +1,318 @@
+"""Your own SDE in a few lines (plugin ``user_sde``; docs/method.md#nonlinear-observations).
+
+    dX = f(X, t) dt + s(X, t) dW,   y_n = m(X(t_n)) + U_n,   X(t_0) ~ pi_0 = N(prior_mean, diag(prior_std^2))
+
+Example::
+
+    model = cpfw.make_model(
+        "user_sde",
+        drift=f,              # f(x, t): (N, d_x), float -> (N, d_x), vectorised over states
+        diffusion=0.7,        # float, (d_x,) diagonal, (d_x, d_w) matrix, or a callable (x, t)
+        d_x=40,
+        obs=m,                # m(x): (N, d_x) -> (N, d_y); or H=(d_y, d_x) for a linear one
+        obs_jacobian=jm,      # optional: (N, d_x) -> (N, d_y, d_x)
+        R=0.5 * np.eye(24),   # observation noise covariance (or sigma_y: R = sigma_y^2 I)
+        x0=x0,                # the true X(t_0) for simulate
+        prior_mean=x0, prior_std=0.7,
+        dt_obs=0.1, n_obs=100, h=1e-3,   # or times=[t_0, ..., t_M] (irregular)
+        rng=0,
+    )
+
+The contract (checked on a probe batch of 3 states at creation; a wrong shape is a ParameterError
+naming the parameter with the expected and the received shape):
+
+- ``drift(x, t)`` returns (N, d_x).
+- ``diffusion``: a float s (noise type "scalar", s I), a (d_x,) vector (diagonal), a (d_x, d_w)
+  matrix (general): all additive; or a callable ``(x, t)`` returning (N, d_x) (diagonal
+  multiplicative) or (N, d_x, d_w) (general multiplicative).
+- ``diffusion_dx(x, t)`` (optional, diagonal multiplicative noise): the derivatives ds_i/dx_i,
+  (N, d_x), used by the ``milstein`` scheme (else a finite difference).
+- ``obs(x)`` returns (N, d_y); ``obs_jacobian(x)`` returns (N, d_y, d_x). Without a Jacobian a
+  central finite difference is used (warned once) where one is needed (barrier, rejection sets).
+- ``obs_noise``: "gaussian" (R the covariance) or "student_t" (independent components, R the
+  diagonal of squared scales, ``nu`` degrees of freedom).
+
+The model's ``params`` are JSON: the callables by their qualified names ("module.name").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from cpfw import hookimpl
+from cpfw.errors import ParameterError
+from cpfw.model import SDEModel, observation_times
+from cpfw.obs_models import NOISE_KINDS, make_observation
+from cpfw.protocols import PluginSpec
+from cpfw.rng import RngLike, as_generator
+from cpfw.validation import check_int, check_nonnegative, check_positive, check_vector
+
+__all__ = ["UserSDE", "qualified_name"]
+
+
+def qualified_name(fn: Any) -> str:
+    """"module.qualname" of a callable (how a user function is written in results' params)."""
+    mod = getattr(fn, "__module__", None) or "?"
+    qual = getattr(fn, "__qualname__", None) or type(fn).__qualname__
+    return f"{mod}.{qual}"
+
+
+def _shape_error(name: str, expected: tuple, got: Any) -> ParameterError:
+    shape = getattr(got, "shape", None)
+    got_txt = f"shape {tuple(shape)}" if shape is not None else f"{type(got).__name__} {got!r}"
+    return ParameterError(
+        name, f"on a probe batch of 3 states returned {got_txt}; expected shape {expected}"
+    )
+
+
+def _probe(name: str, fn: Callable, args: tuple, expected: tuple) -> np.ndarray:
+    """Call a user function on the probe batch and check the shape of what it returns."""
+    if not callable(fn):
+        raise ParameterError(name, f"must be a callable, got {fn!r}")
+    try:
+        out = fn(*args)
+    except Exception as exc:
+        raise ParameterError(
+            name, f"failed on a probe batch of shape {args[0].shape}: {type(exc).__name__}: {exc}"
+        ) from exc
+    arr = np.asarray(out) if hasattr(out, "shape") else None
+    if arr is None or arr.shape != expected:
+        raise _shape_error(name, expected, out)
+    return arr
+
+
+class UserSDE(SDEModel):
+    """A model from user functions; see the module docstring for the contract."""
+
+    name = "user_sde"
+
+    def __init__(
+        self,
+        *,
+        drift: Callable,
+        d_x: int,
+        diffusion: Any = 1.0,
+        obs: Callable | None = None,
+        H=None,
+        obs_jacobian: Callable | None = None,
+        R=None,
+        sigma_y: float | None = None,
+        obs_noise: str = "gaussian",
+        nu: float = 4.0,
+        x0=None,
+        prior_mean=None,
+        prior_std: Any = 1.0,
+        dt_obs: float = 0.1,
+        n_obs: int = 100,
+        h: float = 1e-3,
+        times=None,
+        diffusion_dx: Callable | None = None,
+        scheme: str = "euler_maruyama",
+        geometry: str | None = None,
+        obs_positions=None,
+        rng: RngLike = 0,
+    ):
+        d_x = check_int("d_x", d_x, minimum=1)
+        if x0 is not None:
+            x0 = check_vector("x0", x0, d_x)
+        if prior_mean is None:
+            if x0 is None:
+                raise ParameterError("prior_mean", "give prior_mean or x0 (the centre of pi_0)")
+            prior_mean = x0
+        prior_mean = check_vector("prior_mean", prior_mean, d_x)
+        ps = np.asarray(prior_std, dtype=float)
+        if ps.ndim == 0:
+            ps = np.full(d_x, check_nonnegative("prior_std", float(ps)))
+        else:
+            ps = check_vector("prior_std", ps, d_x)
+            if np.any(ps < 0):
+                raise ParameterError("prior_std", "must be >= 0 in every component")
+        t = observation_times(times, dt_obs, n_obs)
+        h = check_positive("h", h)
+        if obs_noise not in NOISE_KINDS:
+            raise ParameterError("obs_noise", f"must be one of {NOISE_KINDS}, got {obs_noise!r}")
+        if not isinstance(scheme, str):
+            raise ParameterError("scheme", f"must be a scheme name, got {scheme!r}")
+
+        # the probe batch: the prior centre and two points around it (no random draw)
+        spread = np.where(ps > 0, ps, 1.0)
+        xp = np.stack([prior_mean, prior_mean + 0.5 * spread, prior_mean - 0.3 * spread])
+        t0 = float(t[0])
+        _probe("drift", drift, (xp, t0), (3, d_x))
+        self._drift = drift
+
+        # -- diffusion and the noise type --
+        self._diffusion_dx = None
+        if callable(diffusion):
+            try:
+                s = np.asarray(diffusion(xp, t0))
+            except Exception as exc:
+                raise ParameterError(
+                    "diffusion", f"failed on a probe batch of shape (3, {d_x}): {exc}"
+                ) from exc
+            if s.shape == (3, d_x):
+                noise_type, d_w = "diagonal", d_x
+            elif s.ndim == 3 and s.shape[:2] == (3, d_x):
+                noise_type, d_w = "general", s.shape[2]
+            else:
+                raise _shape_error("diffusion", f"(3, {d_x}) or (3, {d_x}, d_w)", s)
+            additive = False
+            self._sigma = diffusion
+            if diffusion_dx is not None:
+                if noise_type != "diagonal":
+                    raise ParameterError(
+                        "diffusion_dx", "is for diagonal multiplicative noise (s(x, t) of (N, d_x))"
+                    )
+                _probe("diffusion_dx", diffusion_dx, (xp, t0), (3, d_x))
+                self._diffusion_dx = diffusion_dx
+            diff_desc: Any = qualified_name(diffusion)
+        else:
+            s = np.asarray(diffusion, dtype=float)
+            if s.ndim == 0:
+                noise_type, d_w = "scalar", d_x
+                self._sigma = check_nonnegative("diffusion", float(s))
+            elif s.ndim == 1:
+                if s.shape != (d_x,):
+                    raise _shape_error("diffusion", f"({d_x},)", s)
+                noise_type, d_w = "diagonal", d_x
+                self._sigma = s.copy()
+            elif s.ndim == 2 and s.shape[0] == d_x:
+                noise_type, d_w = "general", s.shape[1]
+                self._sigma = s.copy()
+            else:
+                raise _shape_error("diffusion", f"a float, ({d_x},) or ({d_x}, d_w)", s)
+            if not np.all(np.isfinite(s)):
+                raise ParameterError("diffusion", "must be finite")
+            if diffusion_dx is not None:
+                raise ParameterError("diffusion_dx", "is only used with a callable diffusion")
+            additive = True
+            diff_desc = s.tolist()
+
+        # -- the observation model --
+        if (obs is None) == (H is None):
+            raise ParameterError("obs", "give exactly one of obs (a function m(x)) and H (a matrix)")
+        if obs is not None:
+            if not callable(obs):
+                raise ParameterError("obs", f"must be a callable m(x), got {obs!r}")
+            try:
+                m = np.asarray(obs(xp))
+            except Exception as exc:
+                raise ParameterError(
+                    "obs", f"failed on a probe batch of shape (3, {d_x}): {exc}"
+                ) from exc
+            if m.ndim != 2 or m.shape[0] != 3:
+                raise _shape_error("obs", "(3, d_y)", m)
+            d_y = m.shape[1]
+            if obs_jacobian is not None:
+                _probe("obs_jacobian", obs_jacobian, (xp,), (3, d_y, d_x))
+        else:
+            if obs_jacobian is not None:
+                raise ParameterError("obs_jacobian", "is only used with obs= (H is its own Jacobian)")
+            H = np.asarray(H, dtype=float)
+            if H.ndim != 2 or H.shape[1] != d_x:
+                raise _shape_error("H", f"(d_y, {d_x})", H)
+            d_y = H.shape[0]
+        if (R is None) == (sigma_y is None):
+            raise ParameterError("R", "give exactly one of R (d_y, d_y) and sigma_y (R = sigma_y^2 I)")
+        if R is None:
+            R = check_positive("sigma_y", sigma_y) ** 2 * np.eye(d_y)
+        else:
+            R = np.asarray(R, dtype=float)
+            if R.shape != (d_y, d_y):
+                raise _shape_error("R", f"({d_y}, {d_y})", R)
+        observation = make_observation(
+            d_x=d_x,
+            d_y=d_y,
+            R=R,
+            H=H,
+            mean=obs,
+            jacobian=obs_jacobian,
+            noise=obs_noise,
+            nu=nu,
+            name="user_sde",
+        )
+        super().__init__(times=t, h=h, d_x=d_x, obs=observation)
+
+        if geometry is not None:
+            if geometry != "ring":
+                raise ParameterError("geometry", f"must be None or 'ring', got {geometry!r}")
+            if obs_positions is None:
+                raise ParameterError("obs_positions", "is required with geometry='ring'")
+            self.geometry = ("ring", d_x)
+            self.obs_positions = check_vector("obs_positions", obs_positions, d_y)
+
+        self.d_x, self.d_w = d_x, d_w
+        self.noise_type = noise_type
+        self.additive = additive
+        self.scheme = scheme
+        self.x0 = None if x0 is None else x0.copy()
+        self.prior_mean = prior_mean.copy()
+        self.prior_std = ps
+        as_generator(rng)  # validated; the model itself has no random parts
+        self.params = {
+            "drift": qualified_name(drift),
+            "diffusion": diff_desc,
+            "diffusion_dx": None if diffusion_dx is None else qualified_name(diffusion_dx),
+            "d_x": d_x,
+            "d_w": d_w,
+            "noise_type": noise_type,
+            "obs": None if obs is None else qualified_name(obs),
+            "obs_jacobian": None if obs_jacobian is None else qualified_name(obs_jacobian),
+            "H": None if H is None else np.asarray(H).tolist(),
+            "R": np.asarray(self.R).tolist(),
+            "obs_noise": obs_noise,
+            "nu": float(nu) if obs_noise == "student_t" else None,
+            "x0": None if x0 is None else x0.tolist(),
+            "prior_mean": self.prior_mean.tolist(),
+            "prior_std": ps.tolist(),
+            "times": self.times.tolist(),
+            "h": h,
+            "scheme": scheme,
+        }
+
+    # -- the SDE -------------------------------------------------------------------------------
+    def drift(self, x: np.ndarray, t: float) -> np.ndarray:
+        return self._drift(x, t)
+
+    def diffusion(self, x: np.ndarray, t: float):
+        return self._sigma(x, t) if callable(self._sigma) else self._sigma
+
+    @property
+    def has_diffusion_dx(self) -> bool:
+        return self._diffusion_dx is not None
+
+    def diffusion_dx(self, x: np.ndarray, t: float) -> np.ndarray:
+        """ds_i/dx_i (N, d_x) of a diagonal multiplicative diffusion (the user's function)."""
+        if self._diffusion_dx is None:
+            raise NotImplementedError("user_sde was given no diffusion_dx")
+        return self._diffusion_dx(x, t)
+
+    # -- prior and truth -------------------------------------------------------------------------
+    def sample_prior(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        return self.prior_mean + self.prior_std * rng.standard_normal((n, self.d_x))
+
+    def prior_logpdf(self, x: np.ndarray) -> np.ndarray:
+        live = self.prior_std > 0
+        s = self.prior_std[live]
+        z = (x[:, live] - self.prior_mean[live]) / s
+        return -0.5 * np.einsum("ij,ij->i", z, z) - np.log(s).sum() - 0.5 * s.size * np.log(2 * np.pi)
+
+    def initial_truth(self, rng: np.random.Generator) -> np.ndarray:
+        """x0 when given, else one draw from pi_0 (from ``rng``)."""
+        if self.x0 is not None:
+            return self.x0.copy()
+        return self.sample_prior(1, rng)[0]
+
+
+@hookimpl
+def cpfw_models():
+    return [
+        PluginSpec(
+            "user_sde",
+            UserSDE,
+            "Your own SDE from functions: drift, diffusion (additive or multiplicative), obs m(x) or H",
+        )
+    ]
