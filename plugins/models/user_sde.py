@@ -54,7 +54,7 @@ __all__ = ["UserSDE", "qualified_name"]
 
 
 def qualified_name(fn: Any) -> str:
-    """"module.qualname" of a callable (how a user function is written in results' params)."""
+    """The "module.qualname" of a callable (how a user function is written in results' params)."""
     mod = getattr(fn, "__module__", None) or "?"
     qual = getattr(fn, "__qualname__", None) or type(fn).__qualname__
     return f"{mod}.{qual}"
@@ -193,7 +193,9 @@ class UserSDE(SDEModel):
 
         # -- the observation model --
         if (obs is None) == (H is None):
-            raise ParameterError("obs", "give exactly one of obs (a function m(x)) and H (a matrix)")
+            raise ParameterError(
+                "obs", "give exactly one of obs (a function m(x)) and H (a matrix)"
+            )
         if obs is not None:
             if not callable(obs):
                 raise ParameterError("obs", f"must be a callable m(x), got {obs!r}")
@@ -210,13 +212,17 @@ class UserSDE(SDEModel):
                 _probe("obs_jacobian", obs_jacobian, (xp,), (3, d_y, d_x))
         else:
             if obs_jacobian is not None:
-                raise ParameterError("obs_jacobian", "is only used with obs= (H is its own Jacobian)")
+                raise ParameterError(
+                    "obs_jacobian", "is only used with obs= (H is its own Jacobian)"
+                )
             H = np.asarray(H, dtype=float)
             if H.ndim != 2 or H.shape[1] != d_x:
                 raise _shape_error("H", f"(d_y, {d_x})", H)
             d_y = H.shape[0]
         if (R is None) == (sigma_y is None):
-            raise ParameterError("R", "give exactly one of R (d_y, d_y) and sigma_y (R = sigma_y^2 I)")
+            raise ParameterError(
+                "R", "give exactly one of R (d_y, d_y) and sigma_y (R = sigma_y^2 I)"
+            )
         if R is None:
             R = check_positive("sigma_y", sigma_y) ** 2 * np.eye(d_y)
         else:
@@ -298,7 +304,9 @@ class UserSDE(SDEModel):
         live = self.prior_std > 0
         s = self.prior_std[live]
         z = (x[:, live] - self.prior_mean[live]) / s
-        return -0.5 * np.einsum("ij,ij->i", z, z) - np.log(s).sum() - 0.5 * s.size * np.log(2 * np.pi)
+        return (
+            -0.5 * np.einsum("ij,ij->i", z, z) - np.log(s).sum() - 0.5 * s.size * np.log(2 * np.pi)
+        )
 
     def initial_truth(self, rng: np.random.Generator) -> np.ndarray:
         """x0 when given, else one draw from pi_0 (from ``rng``)."""
