@@ -31,6 +31,8 @@ class EulerMaruyama:
 
     name = "euler_maruyama"
     fused = False
+    #: every noise class (docs/method.md#sde-schemes): strong order 1/2, 1 for additive noise
+    noise_types = ("additive", "diagonal", "general")
 
     def __init__(self, model: Model):
         self.model = model

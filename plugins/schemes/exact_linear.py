@@ -1,6 +1,7 @@
 """The exact transition of a linear-Gaussian SDE: X(t1) = F X(t0) + w, w ~ N(0, Q) (Van Loan).
 
-Needs a model with ``transition(t0, t1) -> (F, Q)`` (``linear_gaussian`` has one).
+Needs a model with ``transition(t0, t1) -> (F, Q)`` (``linear_gaussian`` has one); a model with an
+affine drift adds ``transition_offset(t0, t1)`` (d_x,) to F X (``ornstein_uhlenbeck``).
 """
 
 from __future__ import annotations
@@ -41,6 +42,9 @@ class ExactLinear:
             )
         F, Q = self.model.transition(t0, t1)
         out = x @ F.T
+        offset = getattr(self.model, "transition_offset", None)
+        if offset is not None:  # an affine drift (Ornstein-Uhlenbeck with a mean)
+            out += offset(t0, t1)
         if noise:
             key = (F.tobytes(), Q.tobytes())
             L = self._chol.get(key)
