@@ -14,6 +14,7 @@ import numpy as np
 from cpfw import hookimpl
 from cpfw.errors import ParameterError
 from cpfw.model import SDEModel, observation_times
+from cpfw.obs_models import NOISE_KINDS, make_observation
 from cpfw.protocols import ExtraDrift, PluginSpec
 from cpfw.rng import RngLike, as_generator
 from cpfw.validation import check_int, check_nonnegative, check_positive, check_vector
@@ -98,9 +99,13 @@ class Lorenz96(SDEModel):
         x0=None,
         prior_std: float | None = None,
         scheme: str = "euler_maruyama",
+        obs_noise: str = "gaussian",
+        nu: float = 4.0,
         rng: RngLike = 0,
     ):
         d_x = check_int("d_x", d_x, minimum=4)
+        if obs_noise not in NOISE_KINDS:
+            raise ParameterError("obs_noise", f"must be one of {NOISE_KINDS}, got {obs_noise!r}")
         if observed is not None:
             observed = np.asarray(observed)
             if observed.ndim != 1 or not np.issubdtype(observed.dtype, np.integer):
@@ -148,7 +153,13 @@ class Lorenz96(SDEModel):
         self.observed = observed.astype(np.int64)
         V = gen.normal(0.0, sigma_v, size=(d_x, d_x)) if sigma_v > 0 else np.zeros((d_x, d_x))
         H = (np.eye(d_x) + V)[self.observed]
-        super().__init__(times=t, h=h, H=H, R=sigma_y**2 * np.eye(d_y), d_x=d_x)
+        # obs_noise="student_t": independent t_nu errors of scale sigma_y
+        # (docs/method.md#nonlinear-observations); "gaussian" keeps the linear-Gaussian model
+        obs = make_observation(
+            d_x=d_x, d_y=d_y, R=sigma_y**2 * np.eye(d_y), H=H, noise=obs_noise, nu=nu,
+            name="lorenz96",
+        )  # fmt: skip
+        super().__init__(times=t, h=h, d_x=d_x, obs=obs)
         self.geometry = ("ring", d_x)
         self.obs_positions = self.observed.astype(float)
         if spinup > 0:
@@ -170,6 +181,8 @@ class Lorenz96(SDEModel):
             "prior_std": prior_std,
             "scheme": scheme,
         }
+        if obs_noise != "gaussian":
+            self.params.update(obs_noise=obs_noise, nu=float(nu))
 
     def _spin_up(self, spinup: float, gen: np.random.Generator) -> np.ndarray:
         """U(0,1)^d_x integrated for ``spinup`` time units with the model's scheme (DESIGN.md s. 6),
