@@ -1,6 +1,6 @@
 """The ``cpfw`` command line.
 
-    cpfw plugins
+    cpfw plugins [--long]
     cpfw simulate --model lorenz96 --param d_x=100 --seed 0 --out data.nc
 
 Argument errors exit with status 2 and one line on stderr.
@@ -53,6 +53,10 @@ def _cmd_plugins(args: argparse.Namespace) -> int:
         width = max((len(e.name) for e in entries), default=0)
         for e in sorted(entries, key=lambda e: e.name):
             print(f"  {e.name:<{width}}  {e.description}  [{e.provider}]")
+            if getattr(args, "long", False):
+                from .plugin_docs import format_parameters
+
+                print("\n".join(format_parameters(e.factory)))
     return 0
 
 
@@ -74,6 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="store_true", help="print the version and exit")
     sub = p.add_subparsers(dest="command", parser_class=_Parser)
     sp = sub.add_parser("plugins", help="list every registered plugin by kind")
+    sp.add_argument(
+        "--long", action="store_true", help="each plugin's parameters with defaults, one line each"
+    )
     sp.set_defaults(func=_cmd_plugins)
     ss = sub.add_parser("simulate", help="simulate truth and observations to a netCDF file")
     ss.add_argument("--model", required=True, help="model plugin name, e.g. lorenz96")

@@ -85,7 +85,53 @@ def _probe(name: str, fn: Callable, args: tuple, expected: tuple) -> np.ndarray:
 
 
 class UserSDE(SDEModel):
-    """A model from user functions; see the module docstring for the contract."""
+    """A model from user functions; see the module docstring for the contract.
+
+    Parameters
+    ----------
+    drift : callable
+        f(x, t): (N, d_x), float -> (N, d_x), vectorised over states.
+    d_x : int
+        State dimension.
+    diffusion : float, (d_x,), (d_x, d_w) or callable
+        Additive s (scalar, diagonal, matrix), or s(x, t) -> (N, d_x) / (N, d_x, d_w) (multiplicative).
+    obs : callable or None
+        m(x): (N, d_x) -> (N, d_y), the observation mean (or give H).
+    H : (d_y, d_x) or None
+        A linear observation matrix instead of obs.
+    obs_jacobian : callable or None
+        Jm(x): (N, d_x) -> (N, d_y, d_x); None: central finite differences (warned once).
+    R : (d_y, d_y) or None
+        Observation noise covariance (Student-t: the diagonal of squared scales).
+    sigma_y : float or None
+        R = sigma_y^2 I instead of R.
+    obs_noise : {"gaussian", "student_t"}
+        The observation density.
+    nu : float
+        Student-t degrees of freedom.
+    x0 : (d_x,) or None
+        The true X(t_0) for simulate (None: a draw from pi_0).
+    prior_mean : (d_x,) or None
+        Centre of pi_0 (default x0).
+    prior_std : float or (d_x,)
+        Coordinate-wise standard deviation of pi_0.
+    dt_obs, n_obs : float, int
+        A uniform observation grid t_n = t_0 + n dt_obs, n = 0..n_obs.
+    h : float
+        Integration step of the scheme.
+    times : (M + 1,) or None
+        Irregular observation times t_0 < ... < t_M instead of dt_obs, n_obs.
+    diffusion_dx : callable or None
+        ds_i/dx_i (N, d_x) of a diagonal multiplicative diffusion, for milstein.
+    scheme : str
+        Default scheme plugin (euler_maruyama).
+    geometry : None or "ring"
+        Layout of the state for localisation (letkf).
+    obs_positions : (d_y,) or None
+        Positions of the observations on the ring (with geometry).
+    rng : int, SeedSequence or Generator
+        Accepted for uniformity (the model has no random parts).
+    """
 
     name = "user_sde"
 
