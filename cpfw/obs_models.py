@@ -99,6 +99,9 @@ class Observation:
         The linear mean (with ``mean=None``).
     jacobian : callable or None
         Jm(x): (N, d_x) -> (N, d_y, d_x); None: a central finite difference (warned once).
+    vjp : callable or None
+        (x, v) -> Jm(x)^T v, (N, d_x), (N, d_y) -> (N, d_x): the product the barrier needs,
+        without forming the (N, d_y, d_x) Jacobian (e.g. a component-wise sensor).
     noise : {"gaussian", "student_t"}
     nu : float > 0
         Student-t degrees of freedom (ignored for Gaussian noise).
@@ -118,10 +121,12 @@ class Observation:
         noise: str = "gaussian",
         nu: float = 4.0,
         name: str = "model",
+        vjp: Callable | None = None,
     ):
         if noise not in NOISE_KINDS:
             raise ParameterError("obs_noise", f"must be one of {NOISE_KINDS}, got {noise!r}")
         self.noise = noise
+        self._vjp = vjp
         self.name = name
         self.d_x, self.d_y = int(d_x), int(d_y)
         self.H = None if H is None else check_matrix("H", H, (self.d_y, self.d_x))
@@ -180,6 +185,10 @@ class Observation:
         """Jm_o(x)^T v per state, for v (N, d_o) on the components ``idx``; returns (N, d_x)."""
         if self._mean is None:
             return v @ self.H[idx]
+        if self._vjp is not None:
+            full = np.zeros((x.shape[0], self.d_y))
+            full[:, idx] = v
+            return np.asarray(self._vjp(x, full), dtype=float)
         J = self.jacobian(x)[:, idx, :]
         return np.einsum("no,nox->nx", v, J)
 
@@ -271,6 +280,7 @@ def make_observation(
     noise: str = "gaussian",
     nu: float = 4.0,
     name: str = "model",
+    vjp: Callable | None = None,
 ):
     """The exact linear-Gaussian model when m(x) = H x and the noise is Gaussian, else an Observation.
 
@@ -280,7 +290,9 @@ def make_observation(
         raise ParameterError("obs_noise", f"must be one of {NOISE_KINDS}, got {noise!r}")
     if mean is None and noise == "gaussian":
         return LinearGaussianObservation(H, R, d_x)
-    return Observation(mean, R, d_x, d_y, H=H, jacobian=jacobian, noise=noise, nu=nu, name=name)
+    return Observation(
+        mean, R, d_x, d_y, H=H, jacobian=jacobian, noise=noise, nu=nu, name=name, vjp=vjp
+    )
 
 
 def gaussian_R(model, who: str = "a Kalman-type filter") -> np.ndarray:

@@ -28,7 +28,10 @@ naming the parameter with the expected and the received shape):
 - ``diffusion_dx(x, t)`` (optional, diagonal multiplicative noise): the derivatives ds_i/dx_i,
   (N, d_x), used by the ``milstein`` scheme (else a finite difference).
 - ``obs(x)`` returns (N, d_y); ``obs_jacobian(x)`` returns (N, d_y, d_x). Without a Jacobian a
-  central finite difference is used (warned once) where one is needed (barrier, rejection sets).
+  central finite difference is used (warned once) where one is needed (the barrier's gradient).
+  ``obs_vjp(x, v)`` (optional) returns Jm(x)^T v, (N, d_x) for v (N, d_y): the only product the
+  barrier needs, O(N d_y) for a component-wise sensor instead of the (N, d_y, d_x) Jacobian; it is
+  checked against the Jacobian (or a finite difference) on the probe batch.
 - ``obs_noise``: "gaussian" (R the covariance) or "student_t" (independent components, R the
   diagonal of squared scales, ``nu`` degrees of freedom).
 
@@ -45,7 +48,7 @@ import numpy as np
 from cpfw import hookimpl
 from cpfw.errors import ParameterError
 from cpfw.model import SDEModel, observation_times
-from cpfw.obs_models import NOISE_KINDS, make_observation
+from cpfw.obs_models import NOISE_KINDS, finite_difference_jacobian, make_observation
 from cpfw.protocols import PluginSpec
 from cpfw.rng import RngLike, as_generator
 from cpfw.validation import check_int, check_nonnegative, check_positive, check_vector
@@ -101,6 +104,8 @@ class UserSDE(SDEModel):
         A linear observation matrix instead of obs.
     obs_jacobian : callable or None
         Jm(x): (N, d_x) -> (N, d_y, d_x); None: central finite differences (warned once).
+    obs_vjp : callable or None
+        (x, v) -> Jm(x)^T v: (N, d_x), (N, d_y) -> (N, d_x), the barrier's product without the Jacobian.
     R : (d_y, d_y) or None
         Observation noise covariance (Student-t: the diagonal of squared scales).
     sigma_y : float or None
@@ -144,6 +149,7 @@ class UserSDE(SDEModel):
         obs: Callable | None = None,
         H=None,
         obs_jacobian: Callable | None = None,
+        obs_vjp: Callable | None = None,
         R=None,
         sigma_y: float | None = None,
         obs_noise: str = "gaussian",
@@ -255,9 +261,22 @@ class UserSDE(SDEModel):
                 raise _shape_error("obs", "(3, d_y)", m)
             d_y = m.shape[1]
             if obs_jacobian is not None:
-                _probe("obs_jacobian", obs_jacobian, (xp,), (3, d_y, d_x))
+                jac = _probe("obs_jacobian", obs_jacobian, (xp,), (3, d_y, d_x))
+            else:
+                jac = finite_difference_jacobian(obs, xp, d_y)
+            if obs_vjp is not None:
+                v = np.linspace(-1.0, 1.0, 3 * d_y).reshape(3, d_y)
+                got = _probe("obs_vjp", obs_vjp, (xp, v), (3, d_x))
+                ref = np.einsum("no,nox->nx", v, jac)
+                tol = 1e-6 * (1.0 + np.abs(ref).max())
+                if np.abs(got - ref).max() > tol:
+                    raise ParameterError(
+                        "obs_vjp",
+                        "disagrees with Jm(x)^T v on the probe batch (Jm from obs_jacobian or a "
+                        f"finite difference): max difference {np.abs(got - ref).max():.3g}",
+                    )
         else:
-            if obs_jacobian is not None:
+            if obs_jacobian is not None or obs_vjp is not None:
                 raise ParameterError(
                     "obs_jacobian", "is only used with obs= (H is its own Jacobian)"
                 )
@@ -285,6 +304,7 @@ class UserSDE(SDEModel):
             noise=obs_noise,
             nu=nu,
             name="user_sde",
+            vjp=obs_vjp,
         )
         super().__init__(times=t, h=h, d_x=d_x, obs=observation)
 
@@ -313,6 +333,7 @@ class UserSDE(SDEModel):
             "noise_type": noise_type,
             "obs": None if obs is None else qualified_name(obs),
             "obs_jacobian": None if obs_jacobian is None else qualified_name(obs_jacobian),
+            "obs_vjp": None if obs_vjp is None else qualified_name(obs_vjp),
             "H": None if H is None else np.asarray(H).tolist(),
             "R": np.asarray(self.R).tolist(),
             "obs_noise": obs_noise,

@@ -227,3 +227,34 @@ def _tanh_jac(x):
     J = np.zeros((x.shape[0], 3, x.shape[1]))
     J[:, np.arange(3), np.arange(3)] = 1.0 / np.cosh(x[:, :3]) ** 2
     return J
+
+
+def test_obs_vjp_gives_the_jacobian_path_and_a_wrong_one_is_refused():
+    obs_idx = np.array([0, 2, 4])
+
+    def m(x):
+        return 4.0 * np.tanh(x[:, obs_idx] / 4.0)
+
+    def jac(x):
+        J = np.zeros((x.shape[0], 3, 6))
+        J[:, np.arange(3), obs_idx] = 1.0 - np.tanh(x[:, obs_idx] / 4.0) ** 2
+        return J
+
+    def vjp(x, v):
+        out = np.zeros_like(x)
+        out[:, obs_idx] = v * (1.0 - np.tanh(x[:, obs_idx] / 4.0) ** 2)
+        return out
+
+    kw = _base(obs=m, prior_std=0.5, n_obs=3, h=0.01)
+    with_jac = cpfw.make_model("user_sde", obs_jacobian=jac, **kw)
+    with_vjp = cpfw.make_model("user_sde", obs_vjp=vjp, **kw)  # checked against a finite difference
+    data = cpfw.simulate(with_jac, rng=1)
+    means = [
+        cpfw.make_filter("bootstrap", mod, N=30, rng=2, constraint="barrier")
+        .batch_filter(data["y"])["mean"]
+        .values
+        for mod in (with_jac, with_vjp)
+    ]
+    np.testing.assert_allclose(means[0], means[1], rtol=0, atol=1e-8)
+    with pytest.raises(ParameterError, match="obs_vjp.*disagrees"):
+        cpfw.make_model("user_sde", obs_jacobian=jac, obs_vjp=lambda x, v: 2 * vjp(x, v), **kw)
