@@ -258,3 +258,34 @@ def test_obs_vjp_gives_the_jacobian_path_and_a_wrong_one_is_refused():
     np.testing.assert_allclose(means[0], means[1], rtol=0, atol=1e-8)
     with pytest.raises(ParameterError, match="obs_vjp.*disagrees"):
         cpfw.make_model("user_sde", obs_jacobian=jac, obs_vjp=lambda x, v: 2 * vjp(x, v), **kw)
+
+
+@pytest.mark.parametrize("name", ["enkf", "etkf", "letkf"])
+def test_ensemble_filters_use_the_predicted_observations(pair, name):
+    """An ensemble filter analyses m(x^i): a callable m(x) = H x gives the H model's filter."""
+    l96, user, data = pair
+    H = l96.H
+    as_fn = cpfw.make_model(
+        "user_sde",
+        drift=drift_l96,
+        diffusion=l96.sigma_x,
+        d_x=l96.d_x,
+        obs=lambda x: x @ H.T,
+        sigma_y=l96.sigma_y,
+        x0=l96.x0,
+        prior_std=l96.prior_std,
+        times=l96.times,
+        h=l96.h,
+        geometry="ring",
+        obs_positions=l96.observed.astype(float),
+    )
+    user_ring = cpfw.make_model(
+        "user_sde", drift=drift_l96, diffusion=l96.sigma_x, d_x=l96.d_x, H=H,
+        sigma_y=l96.sigma_y, x0=l96.x0, prior_std=l96.prior_std, times=l96.times, h=l96.h,
+        geometry="ring", obs_positions=l96.observed.astype(float),
+    )  # fmt: skip
+    outs = [
+        cpfw.make_filter(name, m, N=20, rng=5).batch_filter(data["y"])["mean"].values
+        for m in (user_ring, as_fn)
+    ]
+    np.testing.assert_allclose(outs[0], outs[1], rtol=0, atol=1e-10)
