@@ -185,12 +185,14 @@ class Observation:
         """Jm_o(x)^T v per state, for v (N, d_o) on the components ``idx``; returns (N, d_x)."""
         if self._mean is None:
             return v @ self.H[idx]
-        if self._vjp is not None:
+        if idx.size == self.d_y:
+            full = v
+        else:  # zeros on the missing components: no copy of the (N, d_y, d_x) Jacobian
             full = np.zeros((x.shape[0], self.d_y))
             full[:, idx] = v
+        if self._vjp is not None:
             return np.asarray(self._vjp(x, full), dtype=float)
-        J = self.jacobian(x)[:, idx, :]
-        return np.einsum("no,nox->nx", v, J)
+        return np.matmul(full[:, None, :], self.jacobian(x))[:, 0, :]  # batched BLAS
 
     # -- the density -----------------------------------------------------------------------------
     def check_y(self, y, name: str = "z") -> np.ndarray:

@@ -17,6 +17,10 @@ a(X) + mu (sigma_x^2 / sigma_y^2) zeta_t(X) H^T (c(t) - H X). A kernel with a fu
 goes through the kernel's ``extra_drift`` option (generic numpy, any noise type). With a fixed
 ``region`` the barrier uses that set's level function and bound instead of the moving J_t.
 
+A nonlinear observation mean m(x) or a non-Gaussian density (docs/method.md#nonlinear-observations)
+takes the generic path with J_t(x) = J(c(t) - m_o(x)) and grad J_t = -Jm_o(x)^T phi(c(t) - m_o(x))
+(Gaussian: phi = R_oo^{-1} r); the centre stays in observation space, c_0 = mean_i m_o(x^i).
+
 The weights stay g_n: the barrier defines the constrained model, it is not a proposal. The option
 ``as_proposal=True`` (named ``barrier_proposal`` in outputs) uses the same drift as a proposal for
 the *unconstrained* model, with the Girsanov path weight (s general: u = s v, v = -mu s^T grad B)
