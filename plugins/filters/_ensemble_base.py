@@ -257,7 +257,7 @@ class EnsembleFilter(FilterBase):
         }
 
     def config(self) -> dict[str, Any]:
-        return {
+        cfg = {
             "filter": self.name,
             "N": self.N,
             "infl": self.infl,
@@ -265,5 +265,7 @@ class EnsembleFilter(FilterBase):
             "kernel": getattr(self.kernel, "name", type(self.kernel).__name__),
             "constraint": None if self.constraint is None else self.constraint.name,
             "constraint_params": getattr(self.constraint, "params", None),
-            "obs_moment_matched": getattr(self.model, "obs_noise", "gaussian") != "gaussian",
         }
+        if getattr(self.model, "obs_noise", "gaussian") != "gaussian":
+            cfg["obs_moment_matched"] = True  # R replaced by the density's Gaussian moment match
+        return cfg
