@@ -75,7 +75,45 @@ def resolve_precision(precision: str, H: np.ndarray) -> str:
 
 
 class Lorenz96(SDEModel):
-    """The stochastic Lorenz-96 model; see the module docstring and DESIGN.md section 2."""
+    """The stochastic Lorenz-96 model; see the module docstring and DESIGN.md section 2.
+
+    Parameters
+    ----------
+    d_x : int
+        State dimension (>= 4).
+    d_y : int or None
+        Number of observed components (default 3 d_x / 5, drawn from rng).
+    observed : list of int or None
+        The observed component indices instead of a random draw.
+    F : float
+        Forcing (default 8).
+    sigma_x : float
+        Additive state noise (default sqrt(1/2)).
+    sigma_y : float
+        Observation noise standard deviation, or the Student-t scale (default sqrt(1/2)).
+    sigma_v : float
+        Spread of the perturbation V of H = rows of (I + V) (default 5e-4).
+    h : float
+        Integration step (default 1e-3).
+    dt_obs, n_obs : float, int
+        A uniform observation grid (defaults 0.1, 100).
+    times : (M + 1,) or None
+        Irregular observation times instead of dt_obs, n_obs.
+    spinup : float
+        Spin-up time of the initial truth from U(0, 1)^d_x (0: give x0).
+    x0 : (d_x,) or None
+        The initial truth when spinup = 0.
+    prior_std : float or None
+        Prior standard deviation around x0 (default sigma_x).
+    scheme : str
+        Default scheme plugin (euler_maruyama, fused).
+    obs_noise : {"gaussian", "student_t"}
+        Observation density (docs/method.md#nonlinear-observations).
+    nu : float
+        Student-t degrees of freedom.
+    rng : int, SeedSequence or Generator
+        Source of the random parts (observed indices, V, spin-up).
+    """
 
     name = "lorenz96"
     noise_type = "scalar"
