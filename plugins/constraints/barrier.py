@@ -17,6 +17,10 @@ a(X) + mu (sigma_x^2 / sigma_y^2) zeta_t(X) H^T (c(t) - H X). A kernel with a fu
 goes through the kernel's ``extra_drift`` option (generic numpy, any noise type). With a fixed
 ``region`` the barrier uses that set's level function and bound instead of the moving J_t.
 
+A nonlinear observation mean m(x) or a non-Gaussian density (docs/method.md#nonlinear-observations)
+takes the generic path with J_t(x) = J(c(t) - m_o(x)) and grad J_t = -Jm_o(x)^T phi(c(t) - m_o(x))
+(Gaussian: phi = R_oo^{-1} r); the centre stays in observation space, c_0 = mean_i m_o(x^i).
+
 The weights stay g_n: the barrier defines the constrained model, it is not a proposal. The option
 ``as_proposal=True`` (named ``barrier_proposal`` in outputs) uses the same drift as a proposal for
 the *unconstrained* model, with the Girsanov path weight (s general: u = s v, v = -mu s^T grad B)
@@ -41,7 +45,11 @@ from cpfw.protocols import Kernel, Model, PluginSpec, Propagation, Window
 from cpfw.validation import check_nonnegative, check_positive
 
 from .base import ConstraintBase
+from .level import ObservationLevelSet
 from .sets import ConstraintSet, LikelihoodFamily, LikelihoodSet
+
+#: Sets with a centre in observation space that the barrier moves from c_{n-1} to y_n.
+_MOVING = (LikelihoodSet, ObservationLevelSet)
 
 #: Arithmetic of a fused barrier kernel (Barrier ``precision``).
 PRECISIONS = ("auto", "double", "mixed")
@@ -207,20 +215,23 @@ class BarrierKernel:
         return LikelihoodSet(cset.idx, H, cset.W, cset.w_diag, cset.centre, cset.bound, cset.d_x)
 
     @staticmethod
-    def start_centre(lset: LikelihoodSet, x: np.ndarray, y_prev: np.ndarray | None) -> np.ndarray:
-        """c_{n-1} (d_o,): y_{n-1} on the components of C_n, H mean(x) where y_{n-1} is missing."""
+    def start_centre(lset, x: np.ndarray, y_prev: np.ndarray | None) -> np.ndarray:
+        """c_{n-1} (d_o,): y_{n-1} on the components of C_n, H mean(x) where y_{n-1} is missing.
+
+        For a nonlinear observation mean the missing components take mean_i m_o(x^i) instead
+        (``lset.mean_obs``; docs/method.md#nonlinear-observations)."""
         if y_prev is not None:
             c = np.asarray(y_prev, dtype=float)[lset.idx]
             miss = np.isnan(c)
             if not miss.any():
                 return c
-        hm = lset.H_o @ x.mean(axis=0)
+        hm = lset.mean_obs(x)
         return hm if y_prev is None else np.where(miss, hm, c)
 
     def drift(self, cset: ConstraintSet, c_start: np.ndarray | None, t0: float, t1: float):
         """The extra drift u(x, t) = -mu s s^T zeta_t grad J_t (an ExtraDrift)."""
         b, m = self.barrier, self.model
-        moving = isinstance(cset, LikelihoodSet) and c_start is not None
+        moving = isinstance(cset, _MOVING) and c_start is not None
         span = t1 - t0
 
         def u(x: np.ndarray, t: float) -> np.ndarray:
@@ -255,11 +266,12 @@ class BarrierKernel:
     ) -> np.ndarray:
         """The barrier path from ``x`` over the window (``c_start`` overrides c_{n-1})."""
         b = self.barrier
-        moving = isinstance(cset, LikelihoodSet) and b.region is None
+        moving = isinstance(cset, _MOVING) and b.region is None
         if moving and c_start is None:
             c_start = self.start_centre(cset, x, window.y_prev)
         cset = self.drift_set(cset)
-        if moving and self._fused is not None and cset.w_diag is not None:
+        fusable = isinstance(cset, LikelihoodSet) and cset.w_diag is not None
+        if moving and self._fused is not None and fusable:
             return self._fused(
                 x,
                 window.t0,
@@ -299,7 +311,7 @@ class GuidedBarrierKernel(BarrierKernel):
         Returns the end points (N, d_x) and log dP/dQ of each path (N,).
         """
         b, m = self.barrier, self.model
-        moving = isinstance(cset, LikelihoodSet) and b.region is None
+        moving = isinstance(cset, _MOVING) and b.region is None
         c_start = self.start_centre(cset, x, window.y_prev) if moving else None
         cset = self.drift_set(cset)
         t0, t1 = window.t0, window.t1

@@ -18,6 +18,7 @@ import numpy as np
 
 from cpfw.errors import ParameterError
 from cpfw.filtering import FilterBase
+from cpfw.obs_models import gaussian_R
 from cpfw.protocols import Constraint, Kernel, Model
 from cpfw.rng import RngLike
 from cpfw.validation import check_int
@@ -117,6 +118,8 @@ class EnsembleFilter(FilterBase):
         self.infl = check_infl(infl)
         self.rot = check_rot(rot)
         self._check_model(model)
+        # a non-Gaussian observation density: its Gaussian moment match (warned; in config())
+        self._R_gauss = gaussian_R(model, f"{self.name}")
         super().__init__(model, rng=rng, kernel=kernel)
         self.ensemble = self._setup_constraint(constraint, self.N)
         self.failed = False
@@ -180,7 +183,7 @@ class EnsembleFilter(FilterBase):
         key = mask.tobytes()
         got = self._noise.get(key)
         if got is None:
-            got = ObsNoise(self.model.R, np.flatnonzero(mask))
+            got = ObsNoise(self._R_gauss, np.flatnonzero(mask))
             if len(self._noise) < 64:
                 self._noise[key] = got
         return got
@@ -254,7 +257,7 @@ class EnsembleFilter(FilterBase):
         }
 
     def config(self) -> dict[str, Any]:
-        return {
+        cfg = {
             "filter": self.name,
             "N": self.N,
             "infl": self.infl,
@@ -263,3 +266,6 @@ class EnsembleFilter(FilterBase):
             "constraint": None if self.constraint is None else self.constraint.name,
             "constraint_params": getattr(self.constraint, "params", None),
         }
+        if getattr(self.model, "obs_noise", "gaussian") != "gaussian":
+            cfg["obs_moment_matched"] = True  # R replaced by the density's Gaussian moment match
+        return cfg
