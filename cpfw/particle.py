@@ -15,6 +15,17 @@ One observation cycle of the bootstrap PF (DESIGN.md section 1), with w_{n-1} th
               estimate  = sum_i w_n^i x_n^i                  (weighted mean before resampling)
               resample when ESS / N < ess_threshold, ESS = 1 / sum_i (w_n^i)^2; with ess_threshold = 1
               every step with an observation is resampled (the seed paper's Algorithm 1).
+
+Failures (docs/architecture.md#failures) are recorded, never raised, and never reported as a
+success. A particle that a move makes non-finite gets weight 0 in that same step, observed or not
+(counted per step in ``n_nonfinite``; its lost mass lowers log Z_n as a likelihood of 0 would). A
+step *fails* when no particle keeps a positive weight (every log-weight -inf or NaN, or every
+particle non-finite), when a finite log-weight increment exceeds :data:`cpfw.numerics.LOGLIK_LIMIT`
+in magnitude (float64 no longer resolves the weight ratios: an extreme observation), or when the
+estimate is not finite. A failed step has ``failed = 1``, ``log_likelihood = -inf`` (so
+``log_likelihood_total`` is -inf from then on), ``ess = 0``; its observation is not assimilated:
+the filter keeps the predicted weights and reports the predicted mean, or NaN when no particle is
+finite (the filter is then dead and every later step fails too).
 """
 
 from __future__ import annotations
@@ -25,6 +36,7 @@ import numpy as np
 
 from .errors import ParameterError
 from .filtering import FilterBase, resolve_constraint
+from .numerics import check_ancestors, log_normalise, nonfinite_rows, unresolved
 from .protocols import Constraint, Kernel, Model, Resampler
 from .registry import get_registry
 from .rng import RngLike
@@ -52,16 +64,6 @@ def weighted_cov(x: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Weighted covariance (d_x, d_x) of particles x (N, d_x) with normalised weights w (N,)."""
     d = x - w @ x
     return (d * w[:, None]).T @ d
-
-
-def log_normalise(logw: np.ndarray) -> tuple[np.ndarray, float]:
-    """(logw - log sum exp(logw), log sum exp(logw)) for a (N,) array with a finite maximum.
-
-    The maximum is subtracted before exponentiating (DESIGN.md section 1: weights in log space).
-    """
-    m = float(logw.max())
-    total = m + float(np.log(np.exp(logw - m).sum()))
-    return logw - total, total
 
 
 def resolve_resampler(resampler: str | Resampler) -> Resampler:
@@ -136,6 +138,11 @@ class ParticleFilter(FilterBase):
         self.ess_threshold = check_unit_interval("ess_threshold", ess_threshold)
         self.resampler_name = resampler if isinstance(resampler, str) else repr(resampler)
         self.resampler = resolve_resampler(resampler)
+        self._resampler_label = (
+            f"resampler {resampler!r}"
+            if isinstance(resampler, str)
+            else f"resampler {getattr(resampler, '__name__', type(resampler).__name__)!r}"
+        )
         super().__init__(model, rng=rng, kernel=kernel)
         self.particles = self._setup_constraint(constraint, self.N)
         self._uniform_logw = np.full(self.N, -np.log(self.N))
@@ -144,8 +151,11 @@ class ParticleFilter(FilterBase):
         self.resampled = False
         self.failed = False
         self.n_failed = 0
+        self.n_nonfinite = 0
         self.diagnostics: dict[str, float] = {}
         self._proposal_logw: np.ndarray | None = None
+        self._nonfinite: np.ndarray | None = None  # (N,) bool after a move that produced some
+        self._prior_logw: np.ndarray | None = self._uniform_logw
         self._kept_src = (self.particles, self.log_weights)
         self._set_estimate(prior=True, post=True)
 
@@ -172,8 +182,9 @@ class ParticleFilter(FilterBase):
         mean = w @ x
         if not np.all(np.isfinite(mean)):  # 0 * NaN: leave out the particles of weight 0
             keep = w > 0
-            x, w = x[keep], w[keep]
-            mean = w @ x
+            if keep.any():
+                x, w = x[keep], w[keep]
+                mean = w @ x
         self.x = mean
         self._src = (x, w, mean)
         self._var: np.ndarray | None = None
@@ -215,13 +226,39 @@ class ParticleFilter(FilterBase):
     def _move(self, x: np.ndarray, z_next: np.ndarray | None) -> None:
         """Move ``x`` (N, d_x) from t_n to t_{n+1} through K (or K^ with a constraint).
 
-        Sets ``particles``, ``_proposal_logw`` (a Propagation's log-weight, or None) and
-        ``diagnostics``.
+        Sets ``particles``, ``_proposal_logw`` (a Propagation's log-weight, or None),
+        ``diagnostics``, and the particles that are not finite after the move: ``_nonfinite``
+        ((N,) bool, or None when every particle is finite) and ``n_nonfinite`` (how many).
         """
         out = self._window_move(x, z_next)
         self.particles = out.x
         self._proposal_logw = out.log_weight
         self.diagnostics = dict(out.diagnostics)
+        bad = nonfinite_rows(out.x)
+        self.n_nonfinite = int(bad.sum())
+        self._nonfinite = bad if self.n_nonfinite else None
+
+    def _predicted_logw(self, logw: np.ndarray) -> np.ndarray | None:
+        """Normalised ``logw`` (N,) without the non-finite particles (and NaN or +inf entries),
+        renormalised over the rest; None when nothing is left."""
+        drop = np.isnan(logw) | (logw == np.inf)
+        if self._nonfinite is not None:
+            drop |= self._nonfinite
+        if not drop.any():
+            return logw
+        logw = np.where(drop, -np.inf, logw)
+        if not np.isfinite(logw).any():
+            return None
+        return log_normalise(logw)[0]
+
+    def _set_prior(self, logw: np.ndarray) -> None:
+        """The predictive weights (the normalised ``logw`` without non-finite particles) and
+        ``x_prior``; NaN estimates when no particle is finite."""
+        self._prior_logw = self._predicted_logw(logw)
+        if self._prior_logw is None:
+            self._set_estimate(prior=True, w=np.full(self.N, np.nan))
+        else:
+            self._set_estimate(prior=True, w=np.exp(self._prior_logw))
 
     def _propagate(self, z_next: np.ndarray | None) -> None:
         """Move the current particles to t_{n+1}."""
@@ -233,40 +270,51 @@ class ParticleFilter(FilterBase):
         self._next_window()
         self._propagate(z_next)
         self.n += 1
-        self._set_estimate(prior=True)
+        self._set_prior(self.log_weights)
 
     # -- weighting -------------------------------------------------------------------------------
     def _log_increment(self, z: np.ndarray | None) -> np.ndarray | None:
-        """log g_n(x^i) plus any proposal or truncation term, (N,); None when there is nothing."""
-        inc = None if z is None else self.model.loglik(z, self.particles)
-        if self._proposal_logw is not None:
-            p = np.asarray(self._proposal_logw, dtype=float)
-            inc = p if inc is None else inc + p
-        if z is not None and self.constraint is not None:
-            mask = self.constraint.log_weight_mask(z, self.particles, self.model)
-            if mask is not None:
-                inc = inc + mask
+        """log g_n(x^i) plus any proposal or truncation term, (N,); None when there is nothing.
+
+        A particle made non-finite by this step's move gets -inf (weight 0).
+        """
+        with np.errstate(over="ignore", invalid="ignore"):
+            inc = None if z is None else self.model.loglik(z, self.particles)
+            if self._proposal_logw is not None:
+                p = np.asarray(self._proposal_logw, dtype=float)
+                inc = p if inc is None else inc + p
+            if z is not None and self.constraint is not None:
+                mask = self.constraint.log_weight_mask(z, self.particles, self.model)
+                if mask is not None:
+                    inc = inc + mask
+        if self._nonfinite is not None:
+            inc = np.where(self._nonfinite, -np.inf, 0.0 if inc is None else inc)
         return inc
 
     def _reweight(self, inc: np.ndarray) -> float:
         """Add ``inc`` (N,) to the log-weights and normalise; returns log sum_i w_i exp(inc_i).
 
-        A collapse (every new log-weight -inf or NaN) is recorded instead of raised: ``failed``
-        is set, ``n_failed`` counted, the weights reset to uniform, and -inf returned (the
-        likelihood estimate of this step is 0).
+        A failure is recorded instead of raised (docs/architecture.md#failures): when every new
+        log-weight is -inf or NaN (a weight collapse), or a finite ``inc`` exceeds LOGLIK_LIMIT in
+        magnitude (weights not resolved in float64), ``failed`` is set, ``n_failed`` counted, the
+        predicted weights kept (uniform when no particle is finite), and -inf returned.
         """
         logw = self.log_weights + inc
         ok = np.isfinite(logw)
-        if not ok.any():
-            self.failed = True
-            self.n_failed += 1
-            self._set_log_weights(self._uniform_logw)
+        if not ok.any() or unresolved(inc[ok]):
+            self._fail()
             return float("-inf")
         if not ok.all():
             logw = np.where(ok, logw, -np.inf)
         logw, total = log_normalise(logw)
         self._set_log_weights(logw)
         return total
+
+    def _fail(self) -> None:
+        """Record a failed step; the weights become the predicted ones (uniform if none)."""
+        self.failed = True
+        self.n_failed += 1
+        self._set_log_weights(self._uniform_logw if self._prior_logw is None else self._prior_logw)
 
     def _resample_due(self, z: np.ndarray | None) -> bool:
         if self.failed:
@@ -295,33 +343,35 @@ class ParticleFilter(FilterBase):
         ``resample``: None decides by the ESS rule (:meth:`_resample_due`, after the ESS is
         computed); True or False forces it.
         """
-        self.log_likelihood_total += self.log_likelihood
         self._z_prev = z
         w = self._w
+        if not self.failed:
+            self.ess = float(1.0 / (w @ w))
+            with np.errstate(over="ignore", invalid="ignore"):
+                self._set_estimate(post=True)
+                finite = np.all(np.isfinite(self.x)) and np.all(np.isfinite(self.var))
+            if not finite:  # e.g. particles so large that the weighted sums overflow
+                self._fail()
+                self.log_likelihood = float("-inf")
         if self.failed:
             self.ess = 0.0
-            # keep the last finite estimate: this step's prediction, else the previous posterior
-            if np.all(np.isfinite(self.x_prior)):
-                self.x, self._src = self.x_prior, self._prior_src
-                self._var = None
-            else:
-                self.x, self._src, self._var = self.x_post, self._post_src, None
+            # the observation is not assimilated: report the prediction (NaN if it is not finite)
+            self.x, self._src, self._var = self.x_prior, self._prior_src, None
             self.x_post, self._post_src = self.x, self._src
-        else:
-            self.ess = float(1.0 / (w @ w))
-            last = self.x_post, self._post_src
-            self._set_estimate(post=True)
-            if not np.all(np.isfinite(self.x)):  # a particle of positive weight is not finite
-                self.x_post, self._post_src = last
-                self.x, self._src, self._var = last[0], last[1], None
+        self.log_likelihood_total += self.log_likelihood
         self._kept_src = (self.particles, self.log_weights)
         if resample is None:
             resample = self._resample_due(z)
         if resample:
             self._resample()
 
+    def _ancestors(self, w: np.ndarray) -> np.ndarray:
+        """The resampler's ancestor indices for normalised weights ``w`` (N,), checked: N
+        integers in [0, N), else a ParameterError naming the resampler."""
+        return check_ancestors(self.resampler(w, self.rng), self.N, self._resampler_label)
+
     def _resample(self) -> None:
-        idx = self.resampler(self._w, self.rng)
+        idx = self._ancestors(self._w)
         self.particles = self.particles[idx]
         self._set_log_weights(self._uniform_logw)
         self.resampled = True
@@ -334,6 +384,7 @@ class ParticleFilter(FilterBase):
             "ess": self.ess,
             "resampled": int(self.resampled),
             "failed": int(self.failed),
+            "n_nonfinite": self.n_nonfinite,
         }
         rec.update(self.diagnostics)
         return rec

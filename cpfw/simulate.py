@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import xarray as xr
 
+from .errors import NumericalError
 from .kernels import resolve_kernel
 from .protocols import Kernel, Model
 from .results import cf_attrs
@@ -30,6 +33,13 @@ def simulate(model: Model, rng: RngLike, kernel: str | Kernel | None = None) -> 
         no observation at t_0), so ``y`` carries values from t_1 on. The ``obs`` coordinate is the
         observed state index where the model has one. The truth is integrated with the model's
         default scheme (``kernel=None``) at step ``model.h``.
+
+    Raises
+    ------
+    cpfw.NumericalError
+        When the truth or an observation stops being finite (a diverging SDE or an unstable step
+        ``h``): the message names the model, its parameters and the first time t_n at which it
+        happened. No NaN data are ever returned (docs/architecture.md#failures).
     """
     gen = as_generator(rng)
     k = resolve_kernel(model, kernel)
@@ -38,11 +48,18 @@ def simulate(model: Model, rng: RngLike, kernel: str | Kernel | None = None) -> 
     truth = np.empty((M + 1, model.d_x))
     y = np.full((M + 1, model.d_y), np.nan)
     x = np.asarray(model.initial_truth(gen), dtype=float).reshape(1, model.d_x)
+    if not np.all(np.isfinite(x)):
+        raise _diverged(model, "the initial truth", t, 0)
     truth[0] = x[0]
-    for n in range(1, M + 1):
-        x = k.propagate(x, t[n - 1], t[n], gen)
-        truth[n] = x[0]
-        y[n] = model.sample_obs(x, gen)[0]
+    with np.errstate(over="ignore", invalid="ignore"):
+        for n in range(1, M + 1):
+            x = k.propagate(x, t[n - 1], t[n], gen)
+            if not np.all(np.isfinite(x)):
+                raise _diverged(model, "the truth", t, n)
+            truth[n] = x[0]
+            y[n] = model.sample_obs(x, gen)[0]
+            if not np.all(np.isfinite(y[n])):
+                raise _diverged(model, "the observation", t, n)
     coords = time_coords(model)
     ds = xr.Dataset(
         {
@@ -64,3 +81,23 @@ def simulate(model: Model, rng: RngLike, kernel: str | Kernel | None = None) -> 
     if model.H is not None:
         ds["H"] = (("obs", "state"), np.asarray(model.H), {"long_name": "observation matrix"})
     return ds
+
+
+def _diverged(model: Model, what: str, t: np.ndarray, n: int) -> NumericalError:
+    """The error of a simulation whose ``what`` is not finite at t_n."""
+    params = ", ".join(f"{k}={_short(v)}" for k, v in getattr(model, "params", {}).items())
+    return NumericalError(
+        f"simulate: {what} of model {getattr(model, 'name', model)!r} became non-finite at "
+        f"t = {t[n]:g} (observation time {n} of {t.size - 1}) with parameters {params or '(none)'}; "
+        f"the SDE diverges or the scheme is unstable at h = {getattr(model, 'h', '?')}: reduce "
+        "h or change these parameters"
+    )
+
+
+def _short(value: Any, limit: int = 40) -> str:
+    """A parameter value for a message: long lists and matrices shortened."""
+    text = repr(value)
+    if len(text) > limit:
+        shape = np.shape(value) if isinstance(value, list | tuple | np.ndarray) else ()
+        text = f"<{'x'.join(map(str, shape))} values>" if shape else text[: limit - 3] + "..."
+    return text

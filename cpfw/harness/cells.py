@@ -9,7 +9,9 @@ numbers (DESIGN.md sections 3 and 5):
 - filter ``label`` draws from ``keyed_seed_sequence(seed, "filter", *model_point, *filter_point, run,
   label)``, so adding a filter, reordering filters or changing the executor changes no other number.
 
-A cell that raises returns a Dataset with ``failed = 1`` and the traceback text in ``error``.
+A cell that raises returns a Dataset with ``failed = 1`` and the traceback text in ``error``; a
+cell whose filter estimates are not finite everywhere (or whose NMSE is not finite) is failed too,
+with the reason in ``error`` (docs/architecture.md#failures), so no NaN is counted as a success.
 """
 
 from __future__ import annotations
@@ -113,6 +115,23 @@ def make_filter_for(spec: Spec, key: CellKey, model) -> Any:
     return cpfw.make_filter(cfg["filter"], model, rng=filter_stream(spec.seed, key), **params)
 
 
+def _nonfinite_reason(out: xr.Dataset, nmse: float) -> str:
+    """Why a filter's results are not a success ("" when its estimates and NMSE are finite)."""
+    bad = ~np.isfinite(out["mean"].values).all(axis=1)
+    if not bad.any() and np.isfinite(nmse):
+        return ""
+    n_failed = int(out["failed"].sum()) if "failed" in out else 0
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
+        where = (
+            f"the filter mean is not finite at {int(bad.sum())} of {bad.size} observation "
+            f"times, first at t = {float(out['time'].values[first]):g} (observation {first + 1})"
+        )
+    else:
+        where = f"the NMSE is {nmse} although the filter mean is finite"
+    return f"non-finite estimates: {where}; {n_failed} steps marked failed by the filter"
+
+
 def run_cell(spec_json: str, key: CellKey) -> xr.Dataset:
     """Compute one cell; never raises for an error of the filter (it is recorded instead).
 
@@ -144,9 +163,10 @@ def run_cell(spec_json: str, key: CellKey) -> xr.Dataset:
         ess = out["ess"].values if "ess" in out else np.full(times.size, np.nan)
         ds["ess"] = ("time", np.asarray(ess, dtype=float))
         ds["runtime"] = runtime
-        ds["failed"] = np.int8(0)
         ds["n_collapsed"] = int(out["failed"].sum()) if "failed" in out else 0
-        ds["error"] = ""
+        reason = _nonfinite_reason(out, float(ds["nmse"]))
+        ds["failed"] = np.int8(bool(reason))
+        ds["error"] = reason
         if keep in ("estimates", "particles"):
             ds = ds.assign_coords(state=np.arange(model.d_x))
             ds["mean"] = (("time", "state"), out["mean"].values)

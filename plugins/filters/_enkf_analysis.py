@@ -16,7 +16,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, solve_triangular
 
-__all__ = ["ObsNoise", "enkf_analysis", "etkf_analysis", "letkf_analysis", "etkf_factors"]
+__all__ = [
+    "ObsNoise",
+    "cho_factor_jittered",
+    "enkf_analysis",
+    "etkf_analysis",
+    "letkf_analysis",
+    "etkf_factors",
+]
 
 _LOG2PI = np.log(2.0 * np.pi)
 
@@ -48,15 +55,46 @@ class ObsNoise:
         return z * self.std if self.diagonal else z @ self.L.T
 
 
+def cho_factor_jittered(S: np.ndarray, max_tries: int = 8) -> tuple[tuple, float]:
+    """(scipy cho_factor of S, jitter): the Cholesky factor of the (m, m) covariance S, or, when S
+    is numerically indefinite, of its symmetric part plus jitter I (docs/architecture.md#failures).
+
+    The jitter starts at m ulp of max diag(S) and grows tenfold per try; after ``max_tries`` (or
+    for a non-finite S) a ``LinAlgError`` is raised, which an ensemble filter records as a failed
+    analysis.
+    """
+    try:
+        return cho_factor(S, lower=True, check_finite=False), 0.0
+    except np.linalg.LinAlgError:
+        pass
+    S = 0.5 * (S + S.T)
+    if not np.all(np.isfinite(S)):
+        raise np.linalg.LinAlgError("the innovation covariance is not finite")
+    m = S.shape[0]
+    jitter = m * np.finfo(float).eps * max(float(np.abs(np.diag(S)).max()), np.finfo(float).tiny)
+    for _ in range(max_tries):
+        try:
+            return cho_factor(S + jitter * np.eye(m), lower=True, check_finite=False), jitter
+        except np.linalg.LinAlgError:
+            jitter *= 10.0
+    raise np.linalg.LinAlgError("the innovation covariance is not positive definite")
+
+
 def enkf_analysis(
-    E: np.ndarray, HE: np.ndarray, z: np.ndarray, noise: ObsNoise, rng: np.random.Generator
+    E: np.ndarray,
+    HE: np.ndarray,
+    z: np.ndarray,
+    noise: ObsNoise,
+    rng: np.random.Generator,
+    info: dict | None = None,
 ) -> tuple[np.ndarray, float]:
     """Stochastic EnKF with perturbed observations (Burgers et al. 1998).
 
         E_a = E + (z + eps - HE) S^{-1} Y^T A / (N - 1),   eps^i ~ N(0, R) i.i.d. (not re-centred)
 
     i.e. every member gets x^i + K (z + eps^i - H x^i) with the ensemble gain K = P_xy S^{-1}.
-    Cost O(N m d + N m^2 + m^3); S is factored once by Cholesky.
+    Cost O(N m d + N m^2 + m^3); S is factored once by Cholesky (:func:`cho_factor_jittered`;
+    ``info["jitter"]`` receives the jitter added to S, 0 when S was positive definite).
     """
     N = E.shape[0]
     xbar = E.mean(axis=0)
@@ -64,7 +102,9 @@ def enkf_analysis(
     A = E - xbar
     Y = HE - ybar
     S = Y.T @ Y / (N - 1) + noise.R
-    cf = cho_factor(S, lower=True, check_finite=False)
+    cf, jitter = cho_factor_jittered(S)
+    if info is not None:
+        info["jitter"] = jitter
     innov = (z + noise.sample(N, rng)) - HE  # (N, m)
     G = cho_solve(cf, innov.T, check_finite=False).T  # (N, m): (z + eps - HE) S^{-1}
     Ea = E + G @ ((Y.T @ A) / (N - 1))

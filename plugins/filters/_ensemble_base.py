@@ -8,6 +8,21 @@ runs the subclass's analysis, then inflates the analysis anomalies by ``infl`` a
 applies a random mean-preserving rotation to them. Estimates are the ensemble mean and the sample
 covariance (ddof = 1); ``log_likelihood`` is the analysis's Gaussian innovation likelihood
 log N(z; mean(H E), cov(H E) + R) (DESIGN.md section 1).
+
+Failures (docs/architecture.md#failures) are recorded per step, never raised and never reported
+as a success. The *forecast* fails when a move leaves a member non-finite (``n_nonfinite`` members,
+counted in the step that produced them, observed or not): the ensemble has diverged, the estimates
+are NaN from then on and every later step fails. The *analysis* fails when it raises a
+``LinAlgError`` (an SVD, eigh or Cholesky factorisation that does not converge), when the analysis
+members, their variance or the innovation log-likelihood are not finite, or when that
+log-likelihood exceeds :data:`cpfw.numerics.LOGLIK_LIMIT` in magnitude (an outlier such as one
+observation of 1e20; ``infl`` = 1e300 overflows the variance). A failed analysis keeps the
+forecast members as the analysis (the observation is skipped, so the ensemble recovers at the next
+observation); a failed step has ``failed = 1`` and ``log_likelihood = -inf``, so
+``log_likelihood_total`` is -inf from the first failed step on. When the innovation covariance is
+numerically indefinite, the EnKF symmetrises it and adds a diagonal jitter; the jitter of each step
+is recorded (``jitter``, 0 when none) and the number of such steps is the ``n_jittered``
+attribute.
 """
 
 from __future__ import annotations
@@ -18,6 +33,7 @@ import numpy as np
 
 from cpfw.errors import ParameterError
 from cpfw.filtering import FilterBase
+from cpfw.numerics import nonfinite_rows, unresolved
 from cpfw.protocols import Constraint, Kernel, Model
 from cpfw.rng import RngLike
 from cpfw.validation import check_int
@@ -121,6 +137,9 @@ class EnsembleFilter(FilterBase):
         self.ensemble = self._setup_constraint(constraint, self.N)
         self.failed = False
         self.n_failed = 0
+        self.n_nonfinite = 0
+        self.jitter = 0.0
+        self.n_jittered = 0
         self.diagnostics: dict[str, float] = {}
         self._noise: dict[bytes, ObsNoise] = {}
         self._rot_basis: np.ndarray | None = None
@@ -132,8 +151,9 @@ class EnsembleFilter(FilterBase):
     # -- estimates -------------------------------------------------------------------------------
     def _set_estimate(self, prior: bool = False, post: bool = False) -> None:
         E = self.ensemble
-        self.x = E.mean(axis=0)
-        self.var = E.var(axis=0, ddof=1)
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverged ensemble gives NaN
+            self.x = E.mean(axis=0)
+            self.var = E.var(axis=0, ddof=1)
         self._P_src = E
         if prior:
             self.x_prior, self._P_prior_src = self.x, E
@@ -172,6 +192,7 @@ class EnsembleFilter(FilterBase):
             )
         self.ensemble = out.x
         self.diagnostics = dict(out.diagnostics)
+        self.n_nonfinite = int(nonfinite_rows(out.x).sum())
         self.n += 1
         self._set_estimate(prior=True)
 
@@ -188,13 +209,38 @@ class EnsembleFilter(FilterBase):
     def _analysis(
         self, E: np.ndarray, HE: np.ndarray, z: np.ndarray, noise: ObsNoise, mask: np.ndarray
     ) -> tuple[np.ndarray, float]:  # pragma: no cover - abstract
-        """Analysis ensemble (N, d_x) and Gaussian innovation log-likelihood of the observed z."""
+        """Analysis ensemble (N, d_x) and Gaussian innovation log-likelihood of the observed z.
+
+        A subclass that regularises a matrix sets ``self.jitter`` (the diagonal added).
+        """
         raise NotImplementedError
+
+    def _try_analysis(self, z: np.ndarray) -> tuple[np.ndarray, float] | None:
+        """The inflated (and rotated) analysis ensemble and its log-likelihood, or None when the
+        analysis fails (see the module docstring)."""
+        mask = ~np.isnan(z)
+        noise = self._obs_noise(mask)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            try:
+                HE = self.model.obs_mean(self.ensemble)[:, mask]
+                Ea, loglik = self._analysis(self.ensemble, HE, z[mask], noise, mask)
+                Ea = self._inflate_rotate(Ea)
+            except np.linalg.LinAlgError:
+                return None
+            loglik = float(loglik)
+            ok = (
+                np.isfinite(loglik)
+                and not unresolved(loglik)
+                and np.all(np.isfinite(Ea))
+                and np.all(np.isfinite(Ea.var(axis=0)))
+            )
+        return (Ea, loglik) if ok else None
 
     def update(self, z: np.ndarray | None) -> None:
         """Assimilate z (d_y,); NaN components are left out; None or all-NaN: no analysis."""
         z = self._check_z(z)
         self.failed = False
+        self.jitter = 0.0
         if z is not None and self.constraint is not None:
             mask_w = self.constraint.log_weight_mask(z, self.ensemble, self.model)
             if mask_w is not None:
@@ -203,22 +249,20 @@ class EnsembleFilter(FilterBase):
                     f"{self.constraint.name!r} truncates the likelihood; an ensemble Kalman filter "
                     "has no weights to truncate (use a constraint on the dynamics)",
                 )
-        if z is None:
+        diverged = not np.all(np.isfinite(self.ensemble))
+        got = None if diverged or z is None else self._try_analysis(z)
+        if diverged or (z is not None and got is None):
+            # record the failure and keep the forecast members as the analysis
+            self.failed = True
+            self.n_failed += 1
+            self.log_likelihood = float("-inf")
+        elif z is None:
             self.log_likelihood = 0.0
         else:
-            mask = ~np.isnan(z)
-            noise = self._obs_noise(mask)
-            HE = self.model.obs_mean(self.ensemble)[:, mask]
-            Ea, loglik = self._analysis(self.ensemble, HE, z[mask], noise, mask)
-            Ea = self._inflate_rotate(Ea)
-            if np.all(np.isfinite(Ea)):
-                self.ensemble = np.ascontiguousarray(Ea)
-                self.log_likelihood = float(loglik)
-                self.log_likelihood_total += self.log_likelihood
-            else:  # record the failure and keep the forecast members
-                self.failed = True
-                self.n_failed += 1
-                self.log_likelihood = float("nan")
+            self.ensemble = np.ascontiguousarray(got[0])
+            self.log_likelihood = got[1]
+        self.n_jittered += int(self.jitter > 0)
+        self.log_likelihood_total += self.log_likelihood
         self._z_prev = z
         self._set_estimate(post=True)
 
@@ -243,9 +287,17 @@ class EnsembleFilter(FilterBase):
             "ess": float(self.N),  # equally weighted members
             "resampled": 0,
             "failed": int(self.failed),
+            "n_nonfinite": self.n_nonfinite,
+            "jitter": self.jitter,
         }
         rec.update(self.diagnostics)
         return rec
+
+    def _summary(self) -> dict[str, Any]:
+        out = super()._summary()
+        out["n_failed"] = int(self.n_failed)
+        out["n_jittered"] = int(self.n_jittered)
+        return out
 
     def _kept(self) -> dict[str, np.ndarray]:
         return {

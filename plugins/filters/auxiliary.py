@@ -35,7 +35,8 @@ from typing import Any
 import numpy as np
 
 from cpfw import hookimpl
-from cpfw.particle import ParticleFilter, log_normalise
+from cpfw.numerics import log_normalise, unresolved
+from cpfw.particle import ParticleFilter
 from cpfw.protocols import Constraint, Kernel, Model, PluginSpec, Resampler
 from cpfw.rng import RngLike
 
@@ -85,34 +86,38 @@ class AuxiliaryPF(ParticleFilter):
         self.first_stage_log_likelihood = None
         self.first_stage_ess = float("nan")
         self._first_resampled = False
-        if z_next is None:
-            self._propagate(None)
-            self.n += 1
-            self._set_estimate(prior=True)
-            return
-        mu = self.kernel.propagate(self.particles, t0, t1, self.rng, noise=False)
-        log_g_mu = np.asarray(self.model.loglik(z_next, mu), dtype=float)
-        first = self.log_weights + log_g_mu
-        ok = np.isfinite(first)
-        if not ok.any():  # the look-ahead itself collapsed: a bootstrap step instead
+        stage = None if z_next is None else self._first_stage(z_next, t0, t1)
+        if stage is None:  # no look-ahead, or it collapsed / is unresolved: a bootstrap move
             self._propagate(z_next)
             self.n += 1
-            self._set_estimate(prior=True)
+            self._set_prior(self.log_weights)
             return
-        if not ok.all():
-            first = np.where(ok, first, -np.inf)
+        first, log_g_mu = stage
         first, self.first_stage_log_likelihood = log_normalise(first)
         lam = np.exp(first)
         self.first_stage_ess = float(1.0 / (lam @ lam))
-        a = self.resampler(lam, self.rng)
+        a = self._ancestors(lam)
         self._log_lambda = log_g_mu[a]
         self._move(self.particles[a], z_next)
         self._set_log_weights(self._uniform_logw)
         self._first_resampled = True
         self.n += 1
-        # predictive mean: the look-ahead is undone by weights ∝ 1 / g_n(mu^{a_i})
-        w_pred, _ = log_normalise(-self._log_lambda)
-        self._set_estimate(prior=True, w=np.exp(w_pred))
+        # predictive weights: the look-ahead is undone by weights ∝ 1 / g_n(mu^{a_i})
+        self._set_prior(log_normalise(-self._log_lambda)[0])
+
+    def _first_stage(
+        self, z_next: np.ndarray, t0: float, t1: float
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """(log w_{n-1} + log g_n(mu), log g_n(mu)), both (N,), with -inf where not finite; None
+        when no entry is finite or log g_n(mu) is unresolved (beyond LOGLIK_LIMIT)."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            mu = self.kernel.propagate(self.particles, t0, t1, self.rng, noise=False)
+            log_g_mu = np.asarray(self.model.loglik(z_next, mu), dtype=float)
+        first = self.log_weights + log_g_mu
+        ok = np.isfinite(first)
+        if not ok.any() or unresolved(log_g_mu[ok]):
+            return None
+        return (first if ok.all() else np.where(ok, first, -np.inf)), log_g_mu
 
     def update(self, z: np.ndarray | None) -> None:
         """Step 5: second-stage weights g_n(x_n) / g_n(mu^{a}); no second resampling."""
@@ -125,7 +130,9 @@ class AuxiliaryPF(ParticleFilter):
         inc = self._log_increment(z)
         inc = -self._log_lambda if inc is None else inc - self._log_lambda
         second = self._reweight(inc)  # log (1/N) sum_i exp(inc_i): the weights were uniform
-        if z is None:
+        if self.failed:
+            self.log_likelihood = float("-inf")
+        elif z is None:
             self.log_likelihood = 0.0  # no observation: nothing to estimate
         else:
             self.log_likelihood = self.first_stage_log_likelihood + second

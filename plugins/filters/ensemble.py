@@ -35,7 +35,10 @@ class EnKF(EnsembleFilter):
     name = "enkf"
 
     def _analysis(self, E, HE, z, noise, mask):
-        return enkf_analysis(E, HE, z, noise, self.rng)
+        info: dict = {}
+        out = enkf_analysis(E, HE, z, noise, self.rng, info=info)
+        self.jitter = info["jitter"]
+        return out
 
 
 class ETKF(EnsembleFilter):

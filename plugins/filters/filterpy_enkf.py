@@ -18,6 +18,16 @@ How the adapter maps the model onto filterpy:
 
 ``x``/``P`` are filterpy's own (after update, P = P_prior - K S K^T, the formula, not the sample
 covariance of the updated members). ``log_likelihood`` is log N(z; mean(H E), S) with filterpy's S.
+
+Failures are those of the vectorised ensemble filters (docs/architecture.md#failures): a member
+made non-finite by a move fails that step and every later one (``n_nonfinite``); an update that
+raises a ``LinAlgError``, gives non-finite members or a non-finite (or, beyond
+:data:`cpfw.numerics.LOGLIK_LIMIT`, unresolved) log-likelihood, or an S that is not positive
+definite, fails: filterpy's state is restored to the forecast (members, x, P), so the observation is
+skipped. A failed step has ``failed = 1`` and ``log_likelihood = -inf``. filterpy's analysis
+covariance P is symmetrised and, when it has a negative eigenvalue, given the diagonal jitter that
+makes it positive semi-definite (:func:`cpfw.numerics.symmetrise_psd`); the per-step ``jitter``
+and the ``n_jittered`` attribute record it.
 """
 
 from __future__ import annotations
@@ -31,6 +41,7 @@ from filterpy.kalman import EnsembleKalmanFilter
 
 from cpfw import hookimpl
 from cpfw.filtering import FilterBase
+from cpfw.numerics import nonfinite_rows, symmetrise_psd, unresolved
 from cpfw.protocols import Kernel, Model, PluginSpec
 from cpfw.rng import RngLike
 from cpfw.validation import check_int
@@ -98,6 +109,10 @@ class FilterpyEnKF(FilterBase):
         self._window = (0.0, 0.0)
         self._obs_idx = np.arange(model.d_y)
         self.failed = False
+        self.n_failed = 0
+        self.n_nonfinite = 0
+        self.jitter = 0.0
+        self.n_jittered = 0
 
     # -- filterpy's callbacks ----------------------------------------------------------------------
     def _fx(self, x: np.ndarray, dt: float) -> np.ndarray:
@@ -125,35 +140,74 @@ class FilterpyEnKF(FilterBase):
         t0, t1 = self._next_window()
         self._window = (t0, t1)
         self.kf.dt = t1 - t0
-        with _filterpy_rng(self.rng):
+        with _filterpy_rng(self.rng), np.errstate(over="ignore", invalid="ignore"):
             self.kf.predict()
+        self.n_nonfinite = int(nonfinite_rows(self.kf.sigmas).sum())
         self.n += 1
 
     def update(self, z: np.ndarray | None) -> None:
         z = self._check_z(z)
         self.failed = False
+        self.jitter = 0.0
         kf = self.kf
-        if z is None:
+        if self.n_nonfinite or not np.all(np.isfinite(kf.sigmas)):
+            with np.errstate(over="ignore", invalid="ignore"):
+                kf.update(None)  # a diverged ensemble: nothing to assimilate
+            self._fail()
+        elif z is None:
             kf.update(None)
             self.log_likelihood = 0.0
-        else:
-            mask = ~np.isnan(z)
-            idx = np.flatnonzero(mask)
-            self._obs_idx = idx
-            kf.dim_z = idx.size
-            kf._mean_z = np.zeros(idx.size)
-            kf.R = self.model.R[np.ix_(idx, idx)]
-            zo = z[idx]
-            innov = zo - self.model.obs_mean(kf.sigmas)[:, idx].mean(axis=0)
-            with _filterpy_rng(self.rng):
-                kf.update(zo)
-            S = kf.S
-            sign, logdet = np.linalg.slogdet(S)
-            q = float(innov @ np.linalg.solve(S, innov))
-            self.log_likelihood = -0.5 * (q + logdet + idx.size * _LOG2PI)
-            self.failed = not (sign > 0 and np.all(np.isfinite(kf.sigmas)))
-            self.log_likelihood_total += self.log_likelihood
+        elif not self._analysis(z):
+            self._fail()
+        self.log_likelihood_total += self.log_likelihood
         self._z_prev = z
+
+    def _analysis(self, z: np.ndarray) -> bool:
+        """filterpy's update on the observed components of z; False (forecast restored) if it fails."""
+        kf = self.kf
+        saved = kf.sigmas.copy(), kf.x.copy(), kf.P.copy()
+        mask = ~np.isnan(z)
+        idx = np.flatnonzero(mask)
+        self._obs_idx = idx
+        kf.dim_z = idx.size
+        kf._mean_z = np.zeros(idx.size)
+        kf.R = self.model.R[np.ix_(idx, idx)]
+        zo = z[idx]
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            innov = zo - self.model.obs_mean(kf.sigmas)[:, idx].mean(axis=0)
+            try:
+                with _filterpy_rng(self.rng):
+                    kf.update(zo)
+                S = kf.S
+                sign, logdet = np.linalg.slogdet(S)
+                q = float(innov @ np.linalg.solve(S, innov))
+            except np.linalg.LinAlgError:
+                sign, logdet, q = 0.0, np.nan, np.nan
+            loglik = -0.5 * (q + logdet + idx.size * _LOG2PI)
+            ok = (
+                sign > 0
+                and np.isfinite(loglik)
+                and not unresolved(loglik)
+                and np.all(np.isfinite(kf.sigmas))
+                and np.all(np.isfinite(kf.sigmas.var(axis=0)))
+            )
+            if ok:
+                P, self.jitter = symmetrise_psd(kf.P)
+                ok = np.isfinite(self.jitter)
+        if not ok:  # restore the forecast: the observation is skipped
+            kf.sigmas, kf.x, kf.P = saved
+            kf.x_post, kf.P_post = kf.x.copy(), kf.P.copy()
+            self.jitter = 0.0
+            return False
+        kf.P, kf.P_post = P, P.copy()
+        self.n_jittered += int(self.jitter > 0)
+        self.log_likelihood = float(loglik)
+        return True
+
+    def _fail(self) -> None:
+        self.failed = True
+        self.n_failed += 1
+        self.log_likelihood = float("-inf")
 
     def _record(self) -> dict[str, Any]:
         return {
@@ -162,7 +216,15 @@ class FilterpyEnKF(FilterBase):
             "ess": float(self.N),
             "resampled": 0,
             "failed": int(self.failed),
+            "n_nonfinite": self.n_nonfinite,
+            "jitter": self.jitter,
         }
+
+    def _summary(self) -> dict[str, Any]:
+        out = super()._summary()
+        out["n_failed"] = int(self.n_failed)
+        out["n_jittered"] = int(self.n_jittered)
+        return out
 
     def _kept(self) -> dict[str, np.ndarray]:
         return {"particles": self.kf.sigmas, "log_weights": np.full(self.N, -np.log(self.N))}
