@@ -179,12 +179,13 @@ class ParticleFilter(FilterBase):
         """
         w = self._w if w is None else w
         x = self.particles
-        mean = w @ x
-        if not np.all(np.isfinite(mean)):  # 0 * NaN: leave out the particles of weight 0
-            keep = w > 0
-            if keep.any():
-                x, w = x[keep], w[keep]
-                mean = w @ x
+        with np.errstate(over="ignore", invalid="ignore"):  # checked by the callers
+            mean = w @ x
+            if not np.all(np.isfinite(mean)):  # 0 * NaN: leave out the particles of weight 0
+                keep = w > 0
+                if keep.any():
+                    x, w = x[keep], w[keep]
+                    mean = w @ x
         self.x = mean
         self._src = (x, w, mean)
         self._var: np.ndarray | None = None
@@ -198,9 +199,10 @@ class ParticleFilter(FilterBase):
         """Weighted per-component variance (d_x,) of the current particles."""
         if self._var is None:
             x, w, mean = self._src
-            d = x - mean
-            d *= d
-            self._var = w @ d
+            with np.errstate(over="ignore", invalid="ignore"):  # NaN or inf: a failed step
+                d = x - mean
+                d *= d
+                self._var = w @ d
         return self._var
 
     @var.setter

@@ -103,7 +103,8 @@ class RejectionKernel:
             return Propagation(out, None, {"tries": 1.0, "tries_max": 1.0, "capped": 0.0})
         n = x.shape[0]
         tries = np.ones(n, dtype=np.int64)
-        pending = np.flatnonzero(~cset.contains(out))
+        # a particle that is already non-finite (a diverged path, weight 0) is not redrawn
+        pending = np.flatnonzero(~cset.contains(out) & np.isfinite(x).all(axis=1))
         for _ in range(self.rejection.max_tries - 1):
             if pending.size == 0:
                 break
