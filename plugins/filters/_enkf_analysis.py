@@ -63,13 +63,13 @@ def cho_factor_jittered(S: np.ndarray, max_tries: int = 8) -> tuple[tuple, float
     for a non-finite S) a ``LinAlgError`` is raised, which an ensemble filter records as a failed
     analysis.
     """
+    if not np.all(np.isfinite(S)):
+        raise np.linalg.LinAlgError("the innovation covariance is not finite")
     try:
         return cho_factor(S, lower=True, check_finite=False), 0.0
     except np.linalg.LinAlgError:
         pass
     S = 0.5 * (S + S.T)
-    if not np.all(np.isfinite(S)):
-        raise np.linalg.LinAlgError("the innovation covariance is not finite")
     m = S.shape[0]
     jitter = m * np.finfo(float).eps * max(float(np.abs(np.diag(S)).max()), np.finfo(float).tiny)
     for _ in range(max_tries):

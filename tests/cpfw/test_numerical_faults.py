@@ -165,3 +165,23 @@ def test_barrier_mu_1e6_is_flagged(case, label):
     if label in ENSEMBLE:  # one diverged member is a diverged ensemble, from that step on
         assert failed[:first].sum() == 0 and np.all(failed[first:] == 1)
     assert np.all(failed[nonfinite == N] == 1)  # no finite particle left: failed
+
+
+@pytest.mark.parametrize("label", [*ENSEMBLE, "filterpy_enkf"])
+def test_a_failed_analysis_keeps_the_forecast_members(case, label):
+    model, ys = case
+    name, params = FILTERS[label]
+    f = cpfw.make_filter(name, model, N=N, rng=5, **params)
+    f.predict(ys[0])
+    f.update(ys[0])
+    z = ys[1].copy()
+    z[0] = 1e20
+    f.predict(z)
+    forecast, x_prior = f.ensemble.copy(), np.array(f.x_prior, copy=True)
+    f.update(z)
+    assert f.failed and np.isneginf(f.log_likelihood) and np.isneginf(f.log_likelihood_total)
+    np.testing.assert_array_equal(f.ensemble, forecast)
+    np.testing.assert_array_equal(f.x_post, x_prior)
+    f.predict(ys[2])
+    f.update(ys[2])  # the next observation is assimilated normally
+    assert not f.failed and np.isfinite(f.log_likelihood) and np.all(np.isfinite(f.x_post))

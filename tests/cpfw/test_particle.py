@@ -387,3 +387,131 @@ def test_a_non_finite_particle_gets_weight_zero(lg):
     assert out["particles"].shape == (1, 100, 4)
     assert np.isneginf(out["log_weights"].values[0, 0])
     np.testing.assert_allclose(np.exp(out["log_weights"].values[0]).sum(), 1.0)
+    assert out["n_nonfinite"].values.tolist() == [1] * len(ys)
+
+
+# -- numerical faults (docs/architecture.md#failures) ------------------------------------------
+class RecordingResampler:
+    """A resampler that skips every check (inverse CDF on the weights as given), recording the
+    weights it is handed."""
+
+    __name__ = "recording"
+
+    def __init__(self):
+        self.sums: list[float] = []
+
+    def __call__(self, w, rng):
+        self.sums.append(float(np.sum(w)))
+        return np.minimum(np.searchsorted(np.cumsum(w), rng.random(w.size)), w.size - 1)
+
+
+@pytest.mark.parametrize("name", ["bootstrap", "auxiliary"])
+@pytest.mark.parametrize("value", [1e20, -1e20, 1e12, 1e5])
+def test_extreme_observation_gives_normalised_weights_and_a_flagged_step(lg, name, value):
+    model, ys, _ = lg
+    zs = ys.copy()
+    zs[4, 0] = value  # log g ~ -value^2 / (2 R_00) for every particle: huge and nearly tied
+    res = RecordingResampler()
+    pf = cpfw.make_filter(name, model, N=300, rng=3, resampler=res, ess_threshold=1.0)
+    out = pf.batch_filter(zs)
+    # the resampler only ever sees normalised weights, even the one that checks nothing
+    assert res.sums and np.all(np.abs(np.array(res.sums) - 1.0) <= 1e-12)
+    failed = out["failed"].values
+    mean = out["mean"].values
+    assert np.all(np.isfinite(mean)) and np.abs(mean).max() < 100  # never N times too large
+    if abs(value) ** 2 / (2 * R[0, 0]) > cpfw.numerics.LOGLIK_LIMIT:
+        # float64 cannot tell the particles' likelihoods apart: the step fails, not the filter
+        assert failed.tolist().index(1) == 4 and failed.sum() == 1
+        assert np.isneginf(out["log_likelihood"].values[4])
+        assert np.isneginf(out.attrs["log_likelihood_total"])
+    else:  # resolved: the weights are exact and the step is a (degenerate) success
+        assert failed.sum() == 0 and np.isfinite(out.attrs["log_likelihood_total"])
+
+
+def _bad_resamplers():
+    def floats(w, rng):
+        return np.zeros(w.size)
+
+    def short(w, rng):
+        return np.zeros(w.size - 1, dtype=int)
+
+    def beyond(w, rng):
+        return np.full(w.size, w.size)
+
+    def negative(w, rng):
+        return np.full(w.size, -1)
+
+    return [
+        (floats, "float64 values"),
+        (short, r"shape \(49,\)"),
+        (beyond, "must lie in"),
+        (negative, "must lie in"),
+    ]
+
+
+@pytest.mark.parametrize("name", ["bootstrap", "auxiliary"])
+@pytest.mark.parametrize("bad", _bad_resamplers(), ids=lambda b: b[0].__name__)
+def test_a_user_resamplers_output_is_checked(lg, name, bad):
+    model, ys, _ = lg
+    fn, needle = bad
+    pf = cpfw.make_filter(name, model, N=50, rng=0, resampler=fn, ess_threshold=1.0)
+    with pytest.raises(ParameterError, match=needle) as err:
+        pf.batch_filter(ys)
+    assert err.value.parameter == "resampler" and repr(fn.__name__) in str(err.value)
+
+
+class PoisonAll:
+    """A kernel wrapper that makes every particle NaN in the window ending at t_k."""
+
+    name = "poison_all"
+
+    def __init__(self, kernel, k):
+        self.kernel, self.model, self.k = kernel, kernel.model, k
+
+    def propagate(self, x, t0, t1, rng, **kw):
+        out = self.kernel.propagate(x, t0, t1, rng, **kw)
+        if np.isclose(t1, self.model.times[self.k]):
+            out[:] = np.nan
+        return out
+
+
+@pytest.mark.parametrize("name", ["bootstrap", "auxiliary"])
+def test_all_particles_nan_at_an_unobserved_step_fail_that_step(lg, name):
+    model, ys, _ = lg
+    zs = ys.copy()
+    zs[2:5] = np.nan  # t_3..t_5 have no observation; the particles die in the window to t_3
+    pf = cpfw.make_filter(name, model, N=100, rng=0)
+    pf.kernel = PoisonAll(pf.kernel, 3)
+    out = pf.batch_filter(zs)
+    failed = out["failed"].values
+    assert failed[:2].sum() == 0 and np.all(failed[2:] == 1)  # index 2 is t_3
+    assert np.all(np.isfinite(out["mean"].values[:2]))
+    assert np.all(np.isnan(out["mean"].values[2:]))  # no finite particle: no estimate
+    assert np.isneginf(out.attrs["log_likelihood_total"]) and out.attrs["n_failed"] == len(ys) - 2
+    assert out["n_nonfinite"].values[2] == 100
+
+
+def test_particles_dying_at_an_unobserved_step_get_weight_zero_there(lg):
+    model, ys, _ = lg
+    zs = ys.copy()
+    zs[1] = np.nan
+
+    class PoisonHalf(PoisonOne):
+        def propagate(self, x, t0, t1, rng, **kw):
+            out = self.kernel.propagate(x, t0, t1, rng, **kw)
+            if np.isclose(t1, self.model.times[2]):
+                out[: out.shape[0] // 2] = np.inf
+            return out
+
+    pf = ParticleFilter(model, N=100, rng=0, ess_threshold=1e-9)
+    pf.kernel = PoisonHalf(pf.kernel)
+    pf.predict(zs[0])
+    pf.update(zs[0])
+    w_before = pf.weights.copy()
+    pf.predict(zs[1])
+    assert pf.n_nonfinite == 50 and np.all(np.isfinite(pf.x_prior))
+    pf.update(zs[1])  # no observation, yet the step sees the non-finite particles
+    assert not pf.failed and np.all(pf.weights[:50] == 0.0)
+    np.testing.assert_allclose(pf.weights[50:], w_before[50:] / w_before[50:].sum())
+    # the lost mass lowers the likelihood estimate, as a likelihood of 0 would
+    assert pf.log_likelihood == pytest.approx(np.log(w_before[50:].sum()), rel=1e-12)

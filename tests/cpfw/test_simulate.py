@@ -1,7 +1,9 @@
 import numpy as np
+import pytest
 import xarray as xr
 
 import cpfw
+from cpfw.cli import main
 
 
 def test_one_seed_gives_an_identical_dataset_twice():
@@ -41,3 +43,45 @@ def test_observation_noise_has_covariance_R():
     var = resid.var()
     # sample variance of n normals: sd = sigma^2 sqrt(2 / n); 4 standard errors
     assert abs(var - m.R[0, 0]) < 4 * m.R[0, 0] * np.sqrt(2 / n)
+
+
+# -- divergence is an error, never NaN data (docs/architecture.md#failures) ---------------------
+DIVERGING = {
+    "huge F": {"F": 1e6},
+    "huge sigma_x": {"sigma_x": 1e200},
+    "huge F, late": {"F": 60.0},
+}
+
+
+@pytest.mark.parametrize("case", DIVERGING)
+def test_a_diverging_truth_raises_naming_parameters_and_time(case):
+    params = DIVERGING[case]
+    m = cpfw.make_model(
+        "lorenz96", d_x=8, n_obs=40, spinup=0, x0=[1.0] * 8, h=0.02, rng=0, **params
+    )
+    with pytest.raises(cpfw.NumericalError) as err:
+        cpfw.simulate(m, rng=1)
+    msg = str(err.value)
+    key, value = next(iter(params.items()))
+    assert f"{key}={value!r}" in msg and "'lorenz96'" in msg and "h = 0.02" in msg
+    # the time named is the first t_n whose truth is not finite: re-run step by step to find it
+    k = cpfw.make_kernel("euler_maruyama", m)
+    gen = np.random.default_rng(1)
+    x = m.initial_truth(gen).reshape(1, -1)
+    for n in range(1, m.n_obs + 1):
+        with np.errstate(over="ignore", invalid="ignore"):
+            x = k.propagate(x, m.times[n - 1], m.times[n], gen)
+        if not np.all(np.isfinite(x)):
+            break
+        m.sample_obs(x, gen)
+    assert f"t = {m.times[n]:g} (observation time {n} of 40)" in msg
+
+
+def test_cli_simulate_of_a_diverging_model_is_one_line_and_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "data.nc"
+    argv = ["simulate", "--model", "lorenz96", "--param", "d_x=8", "--param", "F=1e6"]
+    argv += ["--param", "spinup=0", "--param", "x0=[1,1,1,1,1,1,1,1]", "--out", str(out)]
+    assert main(argv) != 0
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "non-finite at t = 0.1" in err and "F=1000000.0" in err
+    assert not out.exists()

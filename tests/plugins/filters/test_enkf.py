@@ -252,3 +252,37 @@ def test_loc_radius_only_for_letkf():
     with pytest.raises(ParameterError) as err:
         cpfw.make_filter("enkf", small_l96(), N=10, loc_radius=3.0)
     assert err.value.parameter == "loc_radius"
+
+
+# -- an indefinite innovation covariance (docs/architecture.md#failures) ------------------------
+def test_cho_factor_jittered_repairs_a_numerically_indefinite_matrix():
+    from cpfw_plugins.filters._enkf_analysis import cho_factor_jittered
+
+    S = np.array([[1.0, 1.0], [1.0, 1.0 - 1e-15]])  # det < 0 by rounding: Cholesky fails
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.cholesky(S)
+    (L, lower), jitter = cho_factor_jittered(S)
+    assert lower and 0 < jitter < 1e-12
+    Lt = np.tril(L)
+    np.testing.assert_allclose(Lt @ Lt.T, S + jitter * np.eye(2), rtol=1e-12, atol=1e-15)
+    good = np.array([[2.0, 0.5], [0.5, 1.0]])
+    assert cho_factor_jittered(good)[1] == 0.0
+    with pytest.raises(np.linalg.LinAlgError):
+        cho_factor_jittered(np.array([[np.inf, 0.0], [0.0, 1.0]]))
+
+
+def test_the_jitter_of_a_near_singular_innovation_covariance_is_recorded():
+    # three observations of x_0 with 1e-10 noise: S = Y^T Y / (N - 1) + R is singular in float64
+    model = cpfw.make_model(
+        "linear_gaussian",
+        H=[[1.0, 0.0], [1.0, 0.0], [1.0, 1e-9]],
+        R=(1e-20 * np.eye(3)).tolist(),
+        n_obs=10,
+        rng=0,
+    )
+    data = cpfw.simulate(model, rng=1)
+    out = cpfw.make_filter("enkf", model, N=10, rng=2).batch_filter(data["y"])
+    jitter = out["jitter"].values
+    assert out.attrs["n_jittered"] == np.count_nonzero(jitter) > 0
+    assert np.all(jitter < 1e-12) and out["failed"].values.sum() == 0
+    assert np.all(np.isfinite(out["mean"].values))

@@ -93,3 +93,23 @@ def test_adapter_exposes_filterpy_attributes():
     np.testing.assert_allclose(S, m.H @ f.P_prior @ m.H.T + m.R)
     ll = -0.5 * (innov @ np.linalg.solve(S, innov) + np.log(np.linalg.det(2 * np.pi * S)))
     assert abs(f.log_likelihood - ll) < 1e-10
+
+
+def test_analysis_covariance_stays_symmetric_psd_and_the_jitter_is_recorded():
+    # N = 10 < d_x = 40: filterpy's P = P_prior - K S K^T has rank <= 9 and rounding makes some
+    # of its zero eigenvalues negative; the adapter symmetrises and jitters it (recorded)
+    model = cpfw.make_model("lorenz96", d_x=40, n_obs=8, rng=0)
+    data = cpfw.simulate(model, rng=1)
+    f = cpfw.make_filter("filterpy_enkf", model, N=10, rng=2)
+    z = data["y"].values[1:]
+    jitters = []
+    for zn in z:
+        f.predict(zn)
+        f.update(zn)
+        P = f.P_post
+        assert np.array_equal(P, P.T) and np.linalg.eigvalsh(P).min() >= 0.0
+        jitters.append(f.jitter)
+    assert np.all(np.array(jitters) >= 0) and max(jitters) < 1e-10
+    out = cpfw.make_filter("filterpy_enkf", model, N=10, rng=2).batch_filter(data["y"])
+    np.testing.assert_array_equal(out["jitter"].values, jitters)
+    assert out.attrs["n_jittered"] == np.count_nonzero(jitters)
