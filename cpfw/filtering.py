@@ -81,6 +81,12 @@ class FilterBase:
         This step's increment of the log marginal likelihood estimate.
     log_likelihood_total : float
         The running sum of the increments.
+
+    Numerical faults are recorded per step, never raised (docs/architecture.md#failures): a
+    filter sets ``failed`` at a step whose estimate is not finite or whose update could not be
+    computed, with ``log_likelihood = -inf`` there (so the total is -inf from then on), and counts
+    the failed steps in ``n_failed``; the per-step ``failed`` flag and the ``n_failed`` attribute
+    of :meth:`batch_filter` report them. The checks are in :mod:`cpfw.numerics`.
     """
 
     name = "filter"
@@ -182,8 +188,8 @@ class FilterBase:
     def _summary(self) -> dict[str, Any]:
         """Whole-run figures for the Dataset's attributes (after the last step).
 
-        ``log_likelihood_total``: the running total of the increments; particle filters add
-        ``n_failed``, the number of steps whose weights collapsed.
+        ``log_likelihood_total``: the running total of the increments; the built-in filters add
+        ``n_failed``, the number of failed steps (docs/architecture.md#failures).
         """
         return {"log_likelihood_total": float(self.log_likelihood_total)}
 
@@ -205,8 +211,8 @@ class FilterBase:
             filter records per step (``ess``, ``resampled``, ``failed``, constraint diagnostics;
             NaN at a step that does not report one). With ``keep_particles``: ``particles``
             (kept_time, particle, state) and ``log_weights`` (kept_time, particle). Attributes:
-            CF ones, ``config`` (JSON), ``log_likelihood_total`` (sum of the increments) and, for
-            particle filters, ``n_failed`` (steps whose weights collapsed).
+            CF ones, ``config`` (JSON), ``log_likelihood_total`` (sum of the increments, -inf after a
+            failed step) and ``n_failed`` (failed steps; docs/architecture.md#failures).
         """
         z = observations_array(self.model, zs)
         M = z.shape[0]
@@ -288,7 +294,9 @@ _LONG_NAMES = {
     "ess": "effective sample size before resampling",
     "log_likelihood": "increment of the log marginal likelihood estimate",
     "resampled": "resampling done at this step (1) or not (0)",
-    "failed": "weight collapse at this step (1) or not (0)",
+    "failed": "the step failed (1: not assimilated or not finite) or not (0)",
+    "n_nonfinite": "particles or members left non-finite by this step's move",
+    "jitter": "diagonal jitter added to keep a covariance positive (semi-)definite",
     "particles": "particles after the update, before resampling",
     "log_weights": "normalised log-weights of the kept particles",
 }

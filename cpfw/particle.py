@@ -107,16 +107,19 @@ class ParticleFilter(FilterBase):
     log_weights, weights : ndarray (N,)
         Normalised log-weights and weights.
     ess : float
-        1 / sum w^2 after the last update, before resampling (0 at a weight collapse).
+        1 / sum w^2 after the last update, before resampling (0 at a failed step).
     x, var, P : the current weighted mean (d_x,), variance (d_x,) and covariance (d_x, d_x);
         ``x_prior``/``P_prior`` after predict, ``x_post``/``P_post`` after update.
     log_likelihood, log_likelihood_total : float
         This step's increment log Z_n of the log marginal likelihood estimate, and the running sum
-        (-inf from a weight collapse on).
+        (-inf from the first failed step on).
     resampled, failed : bool
-        Whether the last update resampled, and whether its weights collapsed.
+        Whether the last update resampled, and whether the step failed (see the module
+        docstring and docs/architecture.md#failures).
     n_failed : int
-        Number of steps whose weights collapsed.
+        Number of failed steps.
+    n_nonfinite : int
+        Particles that the last move left non-finite (they have weight 0).
     diagnostics : dict[str, float]
         The constrained kernel's figures for the last window (recorded per step).
     """

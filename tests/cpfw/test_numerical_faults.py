@@ -40,7 +40,9 @@ TAKES_CONSTRAINT = ("bootstrap", "auxiliary", "enkf", "etkf", "letkf")
 
 
 def test_every_registered_filter_is_covered():
-    registered = {e.name for e in cpfw.plugins()["filters"]}
+    # the filters of the cpfw distribution (other tests register test doubles of their own)
+    registered = {e.name for e in cpfw.plugins()["filters"] if e.provider.startswith("cpfw ")}
+    assert {"bootstrap", "enkf"} <= registered
     assert registered <= {name for name, _ in FILTERS.values()}, registered
 
 
