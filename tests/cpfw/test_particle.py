@@ -13,9 +13,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from linear_models import DT, C, H, R, kalman, lg_case, lg_model, run_filter
 
 import cpfw
+import cpfw.numerics
 from cpfw.errors import ParameterError
 from cpfw.particle import ParticleFilter, weighted_cov, weighted_mean_var
 from cpfw.protocols import Propagation
@@ -515,3 +518,30 @@ def test_particles_dying_at_an_unobserved_step_get_weight_zero_there(lg):
     np.testing.assert_allclose(pf.weights[50:], w_before[50:] / w_before[50:].sum())
     # the lost mass lowers the likelihood estimate, as a likelihood of 0 would
     assert pf.log_likelihood == pytest.approx(np.log(w_before[50:].sum()), rel=1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    exponent=st.floats(-2.0, 200.0),
+    sign=st.sampled_from([-1.0, 1.0]),
+    comp=st.integers(0, 1),
+    name=st.sampled_from(["bootstrap", "auxiliary"]),
+)
+def test_any_observation_gives_normalised_weights_or_a_flagged_step(lg, exponent, sign, comp, name):
+    model, ys, _ = lg
+    z = ys[0].copy()
+    z[comp] += sign * 10.0**exponent
+    pf = cpfw.make_filter(name, model, N=200, rng=4, ess_threshold=1e-9)
+    pf.predict(z)
+    with np.errstate(over="ignore", invalid="ignore"):
+        logg = model.loglik(z, pf.particles)
+    pf.update(z)
+    w = pf.weights
+    assert np.all(np.isfinite(w)) and abs(w.sum() - 1.0) <= 1e-12
+    assert np.all(np.isfinite(pf.x_post)) and np.all(np.isfinite(pf.var))
+    if name == "bootstrap":  # the APF's look-ahead weights differ; its own check is the same one
+        expect_failed = not np.isfinite(logg).any() or cpfw.numerics.unresolved(logg)
+        assert pf.failed == expect_failed
+    assert pf.failed == np.isneginf(pf.log_likelihood)
+    if pf.failed:  # the observation is skipped: the estimate is the prediction
+        np.testing.assert_array_equal(pf.x_post, pf.x_prior)
