@@ -44,16 +44,36 @@ def parse_param(text: str) -> tuple[str, Any]:
 
 
 def _cmd_plugins(args: argparse.Namespace) -> int:
-    from .registry import plugins
+    """List the plugins; exit 1 when a plugin of the cpfw distribution itself failed to load."""
+    import warnings
 
-    for kind, entries in plugins().items():
+    from .errors import PluginLoadWarning
+    from .registry import get_registry, plugins
+
+    with warnings.catch_warnings():  # reported below, one line each
+        warnings.simplefilter("ignore", PluginLoadWarning)
+        listing = plugins()
+    for kind, entries in listing.items():
         print(f"{kind}:")
         if not entries:
             print("  (none)")
         width = max((len(e.name) for e in entries), default=0)
         for e in sorted(entries, key=lambda e: e.name):
             print(f"  {e.name:<{width}}  {e.description}  [{e.provider}]")
-    return 0
+    status = 0
+    for dist, name, why in get_registry().load_failures:
+        own = dist.lower().replace("_", "-") == "cpfw"
+        level = "error" if own else "warning"
+        print(f"cpfw: {level}: plugin {name!r} of {dist} failed to load: {why}", file=sys.stderr)
+        if own:
+            status = 1
+    if status:
+        print(
+            "cpfw: error: a built-in plugin is missing; reinstall cpfw (in its checkout: "
+            "pip install --force-reinstall --no-deps .)",
+            file=sys.stderr,
+        )
+    return status
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -62,9 +82,27 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     params = dict(parse_param(p) for p in args.param)
     model = cpfw.make_model(args.model, rng=args.seed, **params)
     ds = cpfw.simulate(model, rng=args.seed + 1)
-    ds.to_netcdf(args.out)
+    _write_netcdf(ds, args.out)
     print(f"wrote {args.out}: truth {tuple(ds['truth'].shape)}, y {tuple(ds['y'].shape)}")
     return 0
+
+
+def _write_netcdf(ds, out: str) -> None:
+    """Write ``ds`` to the file ``out`` atomically; a missing folder is refused, not created
+    (a typo in a folder name should not make a new tree), as is every OS error, naming the path."""
+    from pathlib import Path
+
+    from ._fileio import write_atomic
+    from .errors import StorageError
+
+    path = Path(out)
+    folder = path.parent
+    if not folder.is_dir():
+        what = "is not a folder" if folder.exists() else "does not exist"
+        raise StorageError(f"{folder} {what}: create it first, or give --out in an existing folder")
+    if path.is_dir():
+        raise StorageError(f"{path} is a folder: give --out a file name such as {path / 'data.nc'}")
+    write_atomic(path, ds)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -85,7 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="a model parameter (repeatable); values are read as JSON",
     )
     ss.add_argument("--seed", type=int, default=0, help="seed of the model (data use seed + 1)")
-    ss.add_argument("--out", required=True, help="output netCDF path")
+    ss.add_argument("--out", required=True, help="output netCDF file (its folder must exist)")
     ss.set_defaults(func=_cmd_simulate)
     for extra in _EXTRA_COMMANDS:
         extra(sub)

@@ -60,3 +60,7 @@ class NumericalError(CpfwError, FloatingPointError):
 
 class LockedError(StorageError):
     """Another live process holds the lock of a results directory."""
+
+
+class StorageWarning(UserWarning):
+    """A stored file was not trusted (truncated, corrupt, or of another cell) and is recomputed."""

@@ -46,6 +46,8 @@ class Registry:
         self.pm.add_hookspecs(CpfwSpecs)
         self._providers: dict[str, str] = {}  # pluggy plugin name -> provider label
         self._catalogue: dict[str, dict[str, RegisteredPlugin]] | None = None
+        #: Entry points that failed to import: (distribution, entry-point name, "Type: message").
+        self.load_failures: list[tuple[str, str, str]] = []
         if load_entry_points:
             self.load_entry_points()
 
@@ -58,6 +60,7 @@ class Registry:
             try:
                 obj = ep.load()
             except Exception as exc:  # a broken plugin must not take the registry down
+                self.load_failures.append((dist, ep.name, f"{type(exc).__name__}: {exc}"))
                 warnings.warn(
                     f"cpfw plugin {ep.name!r} ({ep.value}, from {dist}) failed to load and is "
                     f"skipped: {type(exc).__name__}: {exc}",

@@ -12,19 +12,23 @@ and :mod:`cpfw.harness.executors` for where cells run.
 
 from __future__ import annotations
 
+import contextlib
 import sys
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TextIO
 
 import xarray as xr
 
-from ..errors import ParameterError
+from ..errors import ParameterError, StorageWarning
 from .cells import CellKey, ensure_plugins, make_data, make_filter_for
 from .executors import EXECUTORS, run_cells
+from .lock import DirLock
 from .progress import Progress
 from .spec import Spec, SpecError, load_spec
 from .store import (
+    METRICS,
     SpecMismatchError,
     assemble,
     cell_path,
@@ -32,8 +36,8 @@ from .store import (
     load,
     open_cell,
     prepare_dir,
+    read_cell,
     read_dir_spec,
-    read_metrics,
     write_atomic,
 )
 
@@ -120,6 +124,7 @@ def compare(
     executor: Any = "processes",
     *,
     scheduler: str | None = None,
+    scheduler_timeout: float = 10.0,
     max_workers: int | None = None,
     quiet: bool = False,
     retry_failed: bool = False,
@@ -132,11 +137,16 @@ def compare(
     spec : Spec, dict or path to a TOML file
     out : directory, optional
         Where cell files, ``spec.json`` and ``results.nc`` go. A rerun with the same spec skips
-        the finished cells; another spec is refused (:class:`SpecMismatchError`). None keeps
-        everything in memory.
+        the finished cells whose files check out (they open and record this cell's key and this
+        spec's hash; any other is recomputed with a :class:`~cpfw.errors.StorageWarning`);
+        another spec is refused (:class:`SpecMismatchError`). One run at a time per directory:
+        a second is refused with :class:`~cpfw.errors.LockedError`. None keeps everything in
+        memory (docs/architecture.md#storage).
     executor : "processes" (default), "serial", "dask", a ``distributed.Client`` or an address
     scheduler : str, optional
         Scheduler address with ``executor="dask"`` (without one a LocalCluster is started).
+    scheduler_timeout : float
+        Seconds to wait for the scheduler to answer before giving up (default 10).
     max_workers : int, optional
         Worker processes (default: one per core).
     quiet : bool
@@ -162,42 +172,36 @@ def compare(
         )
     validate(spec)
     keys = cell_keys(spec)
-    outdir = prepare_dir(out, spec) if out is not None else None
-    progress = Progress(len(keys), quiet=quiet, stream=progress_stream or sys.stderr)
-    cells: dict[CellKey, xr.Dataset] = {}
-    todo: list[CellKey] = []
-    for key in keys:
-        path = cell_path(outdir, spec, key) if outdir is not None else None
-        if path is not None and path.exists():
-            m = read_metrics(path)
-            if not (retry_failed and int(m["failed"])):
-                cells[key] = m
-                progress.skip()
-                continue
-        todo.append(key)
-    computed = failed = 0
-    spec_json = spec.to_json()
-    try:
-        for key, ds in run_cells(
-            spec_json, todo, executor, scheduler=scheduler, max_workers=max_workers
-        ):
-            if outdir is not None:
-                write_atomic(cell_path(outdir, spec, key), ds)
-            cells[key] = ds[
-                [
-                    v
-                    for v in ("nmse", "rmse", "ess", "runtime", "failed", "n_collapsed", "error")
-                    if v in ds
-                ]
-            ]
-            computed += 1
-            failed += int(ds["failed"])
-            progress.finish_cell(bool(int(ds["failed"])))
-    finally:
-        progress.close()
-    results = assemble(spec, cells)
-    if outdir is not None:
-        write_atomic(outdir / "results.nc", results)
+    with contextlib.ExitStack() as stack:
+        outdir = None
+        if out is not None:
+            from .._fileio import ensure_dir
+
+            stack.enter_context(DirLock(ensure_dir(out)))
+            outdir = prepare_dir(out, spec)
+        progress = Progress(len(keys), quiet=quiet, stream=progress_stream or sys.stderr)
+        cells, todo = _reusable_cells(spec, keys, outdir, retry_failed, progress)
+        computed = failed = 0
+        try:
+            for key, ds in run_cells(
+                spec.to_json(),
+                todo,
+                executor,
+                scheduler=scheduler,
+                scheduler_timeout=scheduler_timeout,
+                max_workers=max_workers,
+            ):
+                if outdir is not None:
+                    write_atomic(cell_path(outdir, spec, key), ds)
+                cells[key] = ds[[v for v in METRICS if v in ds]]
+                computed += 1
+                failed += int(ds["failed"])
+                progress.finish_cell(bool(int(ds["failed"])))
+        finally:
+            progress.close()
+        results = assemble(spec, cells)
+        if outdir is not None:
+            write_atomic(outdir / "results.nc", results)
     last_summary.clear()
     last_summary.update(
         total=len(keys),
@@ -207,6 +211,32 @@ def compare(
         failed_now=failed,
     )
     return results
+
+
+def _reusable_cells(spec, keys, outdir, retry_failed, progress):
+    """({key: metrics} of the trusted cell files in ``outdir``, [keys still to compute]).
+
+    A cell file that does not open or records another cell key or spec hash is recomputed, with a
+    :class:`~cpfw.errors.StorageWarning` naming it (docs/architecture.md#storage).
+    """
+    cells: dict[CellKey, xr.Dataset] = {}
+    todo: list[CellKey] = []
+    for key in keys:
+        path = cell_path(outdir, spec, key) if outdir is not None else None
+        if path is not None and path.exists():
+            m, reason = read_cell(path, spec, key)
+            if m is None:
+                warnings.warn(
+                    f"cell file {path} is not trusted and is recomputed: {reason}",
+                    StorageWarning,
+                    stacklevel=3,
+                )
+            elif not (retry_failed and int(m["failed"])):
+                cells[key] = m
+                progress.skip()
+                continue
+        todo.append(key)
+    return cells, todo
 
 
 from . import cli as _cli  # noqa: E402  (registers run / plot / reproduce with cpfw.cli)

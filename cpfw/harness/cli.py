@@ -1,7 +1,7 @@
 """The harness commands of ``cpfw`` (added to :mod:`cpfw.cli` through ``_EXTRA_COMMANDS``).
 
     cpfw run spec.toml --out DIR [--executor processes|serial|dask] [--scheduler ADDR]
-                                 [--workers N] [--quiet] [--retry-failed]
+                                 [--scheduler-timeout S] [--workers N] [--quiet] [--retry-failed]
     cpfw plot DIR
     cpfw reproduce erdogan2026 [--quick] [--out DIR] [--executor ...] [--quiet]
 
@@ -27,6 +27,13 @@ def _add_exec_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--scheduler", default=None, help="dask scheduler address (with --executor dask)"
     )
+    p.add_argument(
+        "--scheduler-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="seconds to wait for the dask scheduler to answer (default: 10)",
+    )
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: cores)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--retry-failed", action="store_true", help="recompute cells recorded as failed")
@@ -37,6 +44,10 @@ def _exec_kwargs(args) -> dict:
         from ..cli import UsageError
 
         raise UsageError("--scheduler needs --executor dask")
+    if not 0 < args.scheduler_timeout < float("inf"):
+        from ..cli import UsageError
+
+        raise UsageError(f"--scheduler-timeout must be > 0 seconds, got {args.scheduler_timeout}")
     if args.workers is not None and args.workers < 1:
         from ..cli import UsageError
 
@@ -44,6 +55,7 @@ def _exec_kwargs(args) -> dict:
     return dict(
         executor=args.executor,
         scheduler=args.scheduler,
+        scheduler_timeout=args.scheduler_timeout,
         max_workers=args.workers,
         quiet=args.quiet,
         retry_failed=args.retry_failed,
@@ -130,9 +142,21 @@ def _cmd_reproduce(args) -> int:
 def _add_commands(sub) -> None:
     from .reproduce import EXPERIMENTS
 
-    r = sub.add_parser("run", help="run an experiment spec (TOML) into an output directory")
-    r.add_argument("spec", help="the experiment spec, a TOML file")
-    r.add_argument("--out", required=True, help="output directory (a rerun resumes it)")
+    r = sub.add_parser(
+        "run",
+        help="run an experiment spec (TOML) into an output directory",
+        description=(
+            "Run every cell of an experiment spec into --out; a rerun resumes it, reusing the "
+            "cell files that check out. One run at a time per --out (a lock file refuses a "
+            "second one). A spec is as trusted as code: its 'plugins' list names Python "
+            "modules that are imported (in this process and in every worker), so run only "
+            "specs whose source you trust."
+        ),
+    )
+    r.add_argument("spec", help="the experiment spec, a TOML file (trusted like code: see above)")
+    r.add_argument(
+        "--out", required=True, help="output directory (created if missing; a rerun resumes it)"
+    )
     _add_exec_args(r)
     r.set_defaults(func=_cmd_run)
     p = sub.add_parser("plot", help="draw the figures of an experiment directory (PNG)")

@@ -7,10 +7,13 @@
   put into the parent's environment while the workers start, so each worker has them before it
   imports numpy (an initializer alone runs too late: unpickling it imports cpfw, hence numpy).
   With spawn, a script that calls ``cpfw.compare`` must guard it with ``if __name__ == "__main__"``.
+  Workers exit when their parent dies (kill -9 included): on Linux the kernel sends them SIGKILL
+  (``PR_SET_PDEATHSIG``), elsewhere a thread waits on the parent's sentinel and ends the worker.
 - ``dask``: a ``distributed.Client``, a scheduler address, or (no address) a LocalCluster started
   here with one single-threaded worker process per core. Workers of an existing cluster should be
   started with the thread limits in their environment; each cell also calls
-  ``numba.set_num_threads(1)``.
+  ``numba.set_num_threads(1)``. A scheduler that does not answer within ``scheduler_timeout``
+  seconds is a :class:`SchedulerUnreachableError` naming its address.
 
 Runtime registrations (``cpfw.register`` in the parent) are not seen by worker processes: list
 such modules in the spec's ``plugins`` so every worker imports them.
@@ -21,17 +24,20 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 import os
+import sys
+import threading
 from collections.abc import Iterator, Sequence
 from typing import Any
 
 import xarray as xr
 
-from ..errors import ParameterError
+from ..errors import ParameterError, StorageError
 from .cells import CellKey, run_cell
 
 __all__ = [
     "EXECUTORS",
     "THREAD_LIMITS",
+    "SchedulerUnreachableError",
     "run_cells",
     "worker_env",
     "process_pool",
@@ -62,10 +68,44 @@ def worker_env():
                 os.environ[k] = v
 
 
+class SchedulerUnreachableError(StorageError, ConnectionError):
+    """The dask scheduler did not answer in time (a runtime fault: the command line exits 1)."""
+
+
 def _init_worker() -> None:
-    """Worker initializer: the limits again (for grandchildren) and numba's thread count."""
+    """Worker initializer: the limits again (for grandchildren), numba's thread count, and an end
+    to the worker when its parent dies."""
     os.environ.update(THREAD_LIMITS)
     _limit_numba()
+    _exit_with_parent()
+
+
+def _exit_with_parent() -> None:
+    """End this worker process as soon as its parent is gone (no orphans after a kill -9).
+
+    On Linux the kernel kills it (``prctl(PR_SET_PDEATHSIG, SIGKILL)``), even inside a long
+    compiled call; a daemon thread waiting on the parent's sentinel covers other platforms.
+    """
+    parent = multiprocessing.parent_process()
+    if parent is None:
+        return
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            import signal
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):  # pragma: no cover - no prctl: the thread does it
+            pass
+        if os.getppid() != parent.pid:  # the parent died before the prctl took effect
+            os._exit(1)
+
+    def watch() -> None:
+        parent.join()  # returns when the parent's end of the pipe closes
+        os._exit(1)
+
+    threading.Thread(target=watch, name="cpfw-parent-watch", daemon=True).start()
 
 
 def _limit_numba() -> None:
@@ -115,6 +155,7 @@ def run_cells(
     executor: Any = "processes",
     *,
     scheduler: str | None = None,
+    scheduler_timeout: float = 10.0,
     max_workers: int | None = None,
 ) -> Iterator[tuple[CellKey, xr.Dataset]]:
     """Run ``keys`` and yield ``(key, Dataset)`` in completion order."""
@@ -131,10 +172,10 @@ def run_cells(
         yield from _run_processes(spec_json, keys, n)
         return
     if executor == "dask" or _is_client(executor):
-        yield from _run_dask(spec_json, keys, executor, scheduler, max_workers)
+        yield from _run_dask(spec_json, keys, executor, scheduler, max_workers, scheduler_timeout)
         return
     if isinstance(executor, str) and "://" in executor:  # a scheduler address given directly
-        yield from _run_dask(spec_json, keys, "dask", executor, max_workers)
+        yield from _run_dask(spec_json, keys, "dask", executor, max_workers, scheduler_timeout)
         return
     raise ParameterError(
         "executor",
@@ -160,7 +201,25 @@ def _is_client(obj: Any) -> bool:
     return type(obj).__name__ == "Client" and hasattr(obj, "submit") and hasattr(obj, "scheduler")
 
 
-def _run_dask(spec_json, keys, executor, scheduler, max_workers):
+def _connect(scheduler: str, timeout: float):
+    """A ``distributed.Client`` of ``scheduler``; no answer within ``timeout`` s is an error."""
+    from distributed import Client
+
+    if not (isinstance(timeout, int | float) and 0 < timeout < float("inf")):
+        raise ParameterError(
+            "scheduler_timeout", f"must be a positive number of seconds, got {timeout!r}"
+        )
+    try:
+        return Client(scheduler, timeout=float(timeout))
+    except (OSError, TimeoutError) as exc:
+        raise SchedulerUnreachableError(
+            f"the dask scheduler at {scheduler} could not be reached within {timeout:g} s "
+            f"({type(exc).__name__}): check the address and that the scheduler runs, or give "
+            "a longer --scheduler-timeout"
+        ) from exc
+
+
+def _run_dask(spec_json, keys, executor, scheduler, max_workers, scheduler_timeout=10.0):
     try:
         from distributed import Client, LocalCluster, as_completed
     except ImportError:  # pragma: no cover - the extra is installed in development
@@ -169,7 +228,7 @@ def _run_dask(spec_json, keys, executor, scheduler, max_workers):
     if _is_client(executor):
         client = executor
     elif scheduler:
-        client = Client(scheduler)
+        client = _connect(scheduler, scheduler_timeout)
         owned.append(client)
     else:
         with worker_env():

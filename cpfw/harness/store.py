@@ -1,17 +1,23 @@
-"""The output directory of an experiment (DESIGN.md sections 4-5).
+"""The output directory of an experiment (docs/architecture.md#storage).
 
     DIR/spec.json        the spec (JSON), its hash and the cpfw version; a rerun must match it
     DIR/cells/*.nc       one small netCDF file per finished cell (written to a temp name, renamed)
     DIR/results.nc       the assembled results Dataset
+    DIR/.cpfw.lock       held by the run in progress (:mod:`cpfw.harness.lock`)
 
-Cell files are the durable record: a rerun skips every cell whose file exists. Per-run estimates
-and kept particles live only there; :func:`open_cell` and :func:`kept_particles` open them lazily.
+Cell files are the durable record: a rerun reuses every cell file that opens and whose stored cell
+key and spec hash are the expected ones (:func:`read_cell`); any other file is recomputed with a
+:class:`~cpfw.errors.StorageWarning` naming it. A cell's file name is its readable key when that is
+a plain name (``CPF__run0003__d_x-2.nc``), else a sanitised prefix plus a hash of the key, so no spec
+content can place a file outside ``DIR/cells``. Per-run estimates and kept particles live only in
+the cell files; :func:`open_cell` and :func:`kept_particles` open them lazily.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
-import os
+import re
 from collections.abc import Mapping
 from datetime import UTC, datetime
 from pathlib import Path
@@ -19,8 +25,10 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from .._fileio import ensure_dir, storage_error
+from .._fileio import write_atomic as _write_atomic
 from .._version import __version__
-from ..errors import CpfwError, ParameterError
+from ..errors import CpfwError, ParameterError, StorageError
 from ..results import cf_attrs
 from .cells import CellKey
 from .spec import Spec
@@ -29,6 +37,8 @@ __all__ = [
     "SpecMismatchError",
     "prepare_dir",
     "cell_path",
+    "cell_stem",
+    "read_cell",
     "write_atomic",
     "assemble",
     "load",
@@ -54,58 +64,104 @@ def _flatten(d, prefix=()):
     return out
 
 
+def _read_spec_doc(path: Path) -> dict:
+    """The JSON document of ``DIR/spec.json``; a corrupt one is a one-line StorageError."""
+    advice = (
+        "restore it, or delete it to resume with the spec you pass now (every cell file is "
+        "checked against that spec's hash), or use a new --out"
+    )
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        if not (isinstance(doc, dict) and isinstance(doc.get("spec"), dict) and "hash" in doc):
+            raise ValueError("no 'spec' and 'hash' entries")
+        return doc
+    except OSError as exc:
+        raise storage_error(exc, path, advice) from exc
+    except ValueError as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise StorageError(f"{path} is corrupt ({exc}): {advice}") from exc
+
+
 def read_dir_spec(out: str | Path) -> Spec:
     """The spec stored in an output directory."""
     path = Path(out) / "spec.json"
     if not path.exists():
         raise ParameterError("out", f"{out} is not an experiment directory (no spec.json)")
-    stored = json.loads(path.read_text(encoding="utf-8"))
-    return Spec.from_dict(stored["spec"], source=str(path))
+    stored = _read_spec_doc(path)
+    try:
+        return Spec.from_dict(stored["spec"], source=str(path))
+    except ParameterError as exc:
+        raise StorageError(
+            f"{path} holds an invalid spec ({exc}): restore it, or rerun the experiment into a "
+            "new --out"
+        ) from exc
 
 
 def prepare_dir(out: str | Path, spec: Spec) -> Path:
     """Create ``out`` (and ``out/cells``), or check that it holds the same spec.
 
-    Raises :class:`SpecMismatchError` naming the changed keys when ``out`` holds another spec.
+    Raises :class:`SpecMismatchError` naming the changed keys when ``out`` holds another spec, and
+    :class:`StorageError` naming the path when ``out`` is a file, is not writable, or holds a
+    corrupt ``spec.json``. Hold the directory's lock (:class:`~cpfw.harness.lock.DirLock`) around
+    it and the whole run.
     """
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ParameterError("out", f"{out} exists and is not a directory")
-    (out / "cells").mkdir(parents=True, exist_ok=True)
+    out = ensure_dir(out)
+    ensure_dir(out / "cells")
     spec_file = out / "spec.json"
     if spec_file.exists():
-        stored = json.loads(spec_file.read_text(encoding="utf-8"))
+        stored = _read_spec_doc(spec_file)
         if stored.get("hash") != spec.hash:
-            old = _flatten(Spec.from_dict(stored["spec"]).numbers_dict())
+            try:
+                old = _flatten(Spec.from_dict(stored["spec"]).numbers_dict())
+            except ParameterError:
+                old = {}
             new = _flatten(spec.numbers_dict())
             changed = sorted(k for k in old.keys() | new.keys() if old.get(k) != new.get(k))
             raise SpecMismatchError(
                 f"{out} holds results of a different spec (changed: {', '.join(changed) or '?'}; "
-                f"hash {stored.get('hash', '?')[:12]} there, {spec.hash[:12]} now). A directory "
-                "holds one experiment: use a new --out directory, or delete this one to start over."
+                f"hash {str(stored.get('hash', '?'))[:12]} there, {spec.hash[:12]} now). A "
+                "directory holds one experiment: use a new --out directory, or delete this one to "
+                "start over."
             )
     doc = {"spec": spec.to_dict(), "hash": spec.hash, "cpfw": __version__}
     write_atomic(spec_file, json.dumps(doc, indent=2).encode("utf-8"))
     return out
 
 
+#: A cell file stem kept as it is: a plain name (no path separator, no leading dot) of bounded length.
+_PLAIN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.=+-]{0,119}")
+
+
+def cell_stem(spec: Spec, key: CellKey) -> str:
+    """The file-name stem of a cell: ``key.name(spec)`` when it is a plain name of at most 120
+    characters, else its sanitised first 80 characters, ``~`` and 16 hex digits of a SHA-256 of
+    the key. The stem never holds a path separator and stays far below the 255-byte name limit.
+    """
+    name = key.name(spec)
+    if _PLAIN.fullmatch(name) and ".." not in name:
+        return name
+    dims = spec.model_dims + spec.filter_dims(key.label)
+    ident = json.dumps([key.label, dims, list(key.model_point), list(key.filter_point), key.run])
+    digest = hashlib.sha256(ident.encode("utf-8")).hexdigest()[:16]
+    slug = re.sub(r"[^A-Za-z0-9_.=+-]+", "_", name).replace("..", "_").lstrip("._-=+")[:80]
+    return f"{slug}~{digest}"
+
+
 def cell_path(out: str | Path, spec: Spec, key: CellKey) -> Path:
-    return Path(out) / "cells" / f"{key.name(spec)}.nc"
+    """``out/cells/<stem>.nc`` (:func:`cell_stem`); always a direct child of ``out/cells``."""
+    cells = Path(out) / "cells"
+    path = cells / f"{cell_stem(spec, key)}.nc"
+    if path.parent != cells or path.name in (".", ".."):  # pragma: no cover - cell_stem's guarantee
+        raise StorageError(f"cell file name {path.name!r} would leave {cells}")
+    return path
 
 
 def write_atomic(path: Path, payload: bytes | xr.Dataset) -> None:
-    """Write to ``.<name>.tmp-<pid>`` in the same directory, then ``os.replace`` onto ``path``."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        if isinstance(payload, xr.Dataset):
-            payload.to_netcdf(tmp, engine="netcdf4")
-        else:
-            tmp.write_bytes(payload)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    """Write to ``.<name>.tmp-<pid>`` in the same directory, then ``os.replace`` onto ``path``.
+
+    An OS error (disk full, read-only folder) is a :class:`StorageError` naming ``path``; files
+    already written are untouched.
+    """
+    _write_atomic(path, payload, note="finished cells are kept")
 
 
 def read_metrics(path: Path) -> xr.Dataset:
@@ -113,6 +169,43 @@ def read_metrics(path: Path) -> xr.Dataset:
     with xr.open_dataset(path, engine="netcdf4") as ds:
         keep = [v for v in METRICS if v in ds]
         return ds[keep].load()
+
+
+def read_cell(path: Path, spec: Spec, key: CellKey) -> tuple[xr.Dataset | None, str]:
+    """The metrics of the cell file ``path`` if it can be trusted as cell ``key`` of ``spec``.
+
+    Returns ``(metrics, "")``, or ``(None, reason)`` when the file does not open (truncated,
+    empty, corrupt), lacks a metric, or records another cell key or spec hash (a file copied from
+    another cell or another experiment).
+    """
+    try:
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            attrs = dict(ds.attrs)
+            missing = [
+                v for v in ("nmse", "runtime", "failed", "n_collapsed", "error") if v not in ds
+            ]
+            metrics = None if missing else ds[[v for v in METRICS if v in ds]].load()
+    except Exception as exc:  # netCDF4/HDF5 raise OSError, RuntimeError, ValueError, KeyError ...
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        return None, f"it cannot be read ({type(exc).__name__}: {text})"
+    if missing:
+        return None, f"it lacks {', '.join(missing)}"
+    try:
+        stored = (
+            str(attrs["label"]),
+            int(attrs["run"]),
+            tuple(json.loads(attrs["model_point"])),
+            tuple(json.loads(attrs["filter_point"])),
+        )
+        stored_hash = str(attrs["spec_hash"])
+    except (KeyError, TypeError, ValueError) as exc:
+        return None, f"it records no valid cell key ({type(exc).__name__}: {exc})"
+    expected = (key.label, key.run, key.model_point, key.filter_point)
+    if stored != expected:
+        return None, f"it records the cell {attrs.get('cell', stored)!r}, not {key.name(spec)!r}"
+    if stored_hash != spec.hash:
+        return None, f"it records the spec hash {stored_hash[:12]}, not {spec.hash[:12]}"
+    return metrics, ""
 
 
 def _coord(values: tuple) -> np.ndarray:
@@ -217,8 +310,15 @@ def load(path: str | Path) -> xr.Dataset:
         path = path / "results.nc"
     if not path.exists():
         raise ParameterError("path", f"no results at {path} (run cpfw.compare with out= first)")
-    with xr.open_dataset(path, engine="netcdf4") as ds:
-        return ds.load()
+    try:
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            return ds.load()
+    except Exception as exc:
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise StorageError(
+            f"{path} cannot be read ({text}): run the same `cpfw run SPEC --out {path.parent}` "
+            "again to rebuild it from the cell files"
+        ) from exc
 
 
 def open_cell(out: str | Path, label: str, run: int = 0, **point) -> xr.Dataset:
@@ -252,6 +352,9 @@ def open_cell(out: str | Path, label: str, run: int = 0, **point) -> xr.Dataset:
     path = cell_path(out, spec, key)
     if not path.exists():
         raise ParameterError("run", f"cell {key.name(spec)} has not been computed")
+    _, reason = read_cell(path, spec, key)
+    if reason:
+        raise StorageError(f"{path}: {reason}; run the experiment again to recompute this cell")
     return xr.open_dataset(path, engine="netcdf4")
 
 

@@ -9,17 +9,18 @@ passed in, in the order particle, step, component.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from cpfw._jitcache import njit_cached
 
 
-@njit(cache=True)
+@njit_cached
 def _fill_halo(buf, d):
     buf[0] = buf[d]
     buf[1] = buf[d + 1]
     buf[d + 2] = buf[2]
 
 
-@njit(cache=True)
+@njit_cached
 def l96_drift_numba(x, F):
     """Lorenz-96 drift for a batch (N, d); used by tests against the np.roll reference."""
     n, d = x.shape
@@ -33,7 +34,7 @@ def l96_drift_numba(x, F):
     return out
 
 
-@njit(cache=True)
+@njit_cached
 def l96_em_window(x, n_steps, h, F, sigma, rng, noise):
     """Euler-Maruyama over ``n_steps`` steps of size ``h``, in place on ``x`` (N, d)."""
     n, d = x.shape
@@ -55,7 +56,7 @@ def l96_em_window(x, n_steps, h, F, sigma, rng, noise):
         x[i] = buf[2 : d + 2]
 
 
-@njit(cache=True)
+@njit_cached
 def draw_normals(n, rng):
     """Draw ``n`` standard normals one by one from ``rng`` (the kernel's RNG path alone)."""
     s = 0.0
@@ -65,7 +66,7 @@ def draw_normals(n, rng):
 
 
 # -- the barrier constraint (DESIGN.md section 2), fused ------------------------------------------
-@njit(cache=True)
+@njit_cached
 def _expit(z):
     if z >= 0.0:
         return 1.0 / (1.0 + np.exp(-z))
@@ -73,7 +74,7 @@ def _expit(z):
     return e / (1.0 + e)
 
 
-@njit(cache=True)
+@njit_cached
 def _barrier_force(x, HT, H, w, c, coef, k, p, Q, R, U):
     """U = coef * zeta * H^T W (c - H x) per particle (W = diag(w)), into U (N, d).
 
@@ -94,7 +95,7 @@ def _barrier_force(x, HT, H, w, c, coef, k, p, Q, R, U):
     np.dot(R, H, U)
 
 
-@njit(cache=True)
+@njit_cached
 def l96_barrier_drift(x, F, H, w, c, coef, k, p):
     """Lorenz-96 drift plus the barrier drift for a batch (N, d) at centre c (d_o,); for tests."""
     n, d = x.shape
@@ -107,7 +108,7 @@ def l96_barrier_drift(x, F, H, w, c, coef, k, p):
     return l96_drift_numba(x, F) + U
 
 
-@njit(cache=True)
+@njit_cached
 def l96_barrier_window(x, n_steps, h, F, sigma, H, w, c0, c1, coef, k, p, rng, noise):
     """Euler-Maruyama with the moving-centre barrier over one window, in place on ``x`` (N, d).
 
@@ -143,7 +144,7 @@ def l96_barrier_window(x, n_steps, h, F, sigma, H, w, c0, c1, coef, k, p, rng, n
                     x[i, m] = buf[m + 2] + h * a
 
 
-@njit(cache=True)
+@njit_cached
 def l96_barrier_window_mixed(
     x, n_steps, h, F, sigma, col, dval, E32, ET32, w, c0, c1, coef, k, p, rng, noise
 ):
@@ -210,7 +211,7 @@ def l96_barrier_window_mixed(
                 X32[i, m] = u[m]
 
 
-@njit(cache=True)
+@njit_cached
 def l96_barrier_drift_mixed(x, F, col, dval, E32, ET32, w, c, coef, k, p):
     """:func:`l96_barrier_drift` by the split of :func:`l96_barrier_window_mixed`; for tests."""
     n, d = x.shape
@@ -233,7 +234,7 @@ def l96_barrier_drift_mixed(x, F, col, dval, E32, ET32, w, c, coef, k, p):
     return l96_drift_numba(x, F) + U
 
 
-@njit(cache=True)
+@njit_cached
 def l96_barrier_window_csr(
     x, n_steps, h, F, sigma, indptr, indices, data, w, c0, c1, coef, k, p, rng, noise
 ):

@@ -1,0 +1,83 @@
+"""Files written by cpfw: atomic writes, and operating-system errors turned into one clear line.
+
+Every file cpfw writes (a cell file, ``spec.json``, ``results.nc``, ``cpfw simulate --out``) is
+written to a temporary name in the destination folder and then renamed onto its name, so a reader
+sees the old file or the complete new one, never a partial file. An operating-system error becomes
+a :class:`~cpfw.errors.StorageError` that names the path and says what to do, e.g. ``no space left
+on device: results/cells/CPF__run0003.nc (free some space and run again; finished cells are
+kept)`` (docs/architecture.md#storage).
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+from pathlib import Path
+from typing import Any
+
+from .errors import StorageError
+
+__all__ = ["storage_error", "write_atomic", "ensure_dir"]
+
+_WHAT = {
+    errno.ENOSPC: ("no space left on device", "free some space and run again"),
+    errno.EDQUOT: ("disk quota exceeded", "free some space and run again"),
+    errno.EROFS: ("read-only file system", "choose a writable output folder"),
+    errno.EACCES: ("permission denied", "choose a writable output folder"),
+    errno.EPERM: ("operation not permitted", "choose a writable output folder"),
+    errno.ENOTDIR: ("a part of the path is a file, not a folder", "choose another path"),
+    errno.EISDIR: ("is a folder, not a file", "choose a file name"),
+    errno.ENOENT: ("no such file or folder", "check the path (create its folder first)"),
+    errno.ENAMETOOLONG: ("file name too long", "shorten the path"),
+}
+
+
+def storage_error(exc: OSError, path: str | Path, note: str = "") -> StorageError:
+    """A one-line :class:`StorageError` for ``exc`` raised while touching ``path``.
+
+    ``note`` is appended to the advice (e.g. "finished cells are kept").
+    """
+    if isinstance(exc, StorageError):
+        return exc
+    what, advice = _WHAT.get(exc.errno, (exc.strerror or str(exc) or type(exc).__name__, ""))
+    advice = "; ".join(a for a in (advice, note) if a)
+    err = StorageError(f"{what}: {path}" + (f" ({advice})" if advice else ""))
+    err.errno = exc.errno
+    return err
+
+
+def ensure_dir(path: str | Path, note: str = "") -> Path:
+    """Create the folder ``path`` (and its parents); a file in the way or an OS error is a
+    :class:`StorageError` naming the path."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise StorageError(f"{path} exists and is not a folder (choose another output folder)")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise storage_error(exc, path, note) from exc
+    return path
+
+
+def write_atomic(path: str | Path, payload: bytes | Any, note: str = "") -> None:
+    """Write ``payload`` (bytes, or an ``xarray.Dataset`` as netCDF4) to ``path`` atomically.
+
+    The data go to ``.<name>.tmp-<pid>`` in the same folder, which is then renamed onto ``path``;
+    the temporary file is removed on any error. An OS error (disk full, read-only folder) is a
+    :class:`StorageError` naming ``path``; ``path`` itself is untouched by a failed write.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name[:200]}.tmp-{os.getpid()}")
+    try:
+        if isinstance(payload, bytes | bytearray):
+            tmp.write_bytes(payload)
+        else:
+            payload.to_netcdf(tmp, engine="netcdf4")
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise storage_error(exc, path, note) from exc
+    finally:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
