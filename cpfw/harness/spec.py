@@ -341,6 +341,15 @@ class Spec:
         def add(name: str, values: list, path: tuple[str, ...], from_model: bool) -> None:
             if name in RESERVED_DIMS:
                 raise self._err(path, f"cannot sweep a parameter named {name!r} (a reserved dim)")
+            if not (name.isidentifier() and name.isascii()):
+                # a sweep names a dim of results.nc, and netCDF refuses "/", a leading dot and
+                # more; cell files are named by a safe encoding in any case
+                # (docs/architecture.md#storage)
+                raise self._err(
+                    path,
+                    f"cannot sweep a parameter named {name!r}: a sweep dim name is a Python "
+                    "identifier (ASCII letters, digits and _, not starting with a digit)",
+                )
             vals = tuple(to_jsonable(values))
             if name in sweeps:
                 old = sweeps[name]
