@@ -155,3 +155,81 @@ def test_failing_filter_is_recorded_and_others_complete(tmp_path, monkeypatch):
     cpfw.compare(spec, out=out, executor="serial", retry_failed=True)
     assert cpfw.harness.last_summary["computed"] == 4
     assert cpfw.harness.last_summary["failed"] == 4
+
+
+def _alive(pids):
+    """The pids of ``pids`` still running (zombies waiting for a reaper count as gone)."""
+    try:
+        import psutil
+    except ImportError:  # read /proc instead
+        alive = []
+        for pid in pids:
+            try:
+                with open(f"/proc/{pid}/stat") as f:
+                    state = f.read().rsplit(")", 1)[1].split()[0]
+            except OSError:
+                continue
+            if state not in ("Z", "X"):
+                alive.append(pid)
+        return alive
+    alive = []
+    for pid in pids:
+        try:
+            if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
+                alive.append(pid)
+        except psutil.NoSuchProcess:
+            pass
+    return alive
+
+
+def _descendants(pid):
+    try:
+        import psutil
+
+        return [c.pid for c in psutil.Process(pid).children(recursive=True)]
+    except ImportError:
+        out = subprocess.run(["ps", "-o", "pid=,ppid=", "-e"], capture_output=True, text=True)
+        kids = {}
+        pairs = [tuple(map(int, ln.split())) for ln in out.stdout.strip().splitlines()]
+        for child, parent in pairs:
+            kids.setdefault(parent, []).append(child)
+        found, todo = [], [pid]
+        while todo:
+            for c in kids.get(todo.pop(), []):
+                found.append(c)
+                todo.append(c)
+        return found
+
+
+def test_sigkill_of_the_parent_leaves_no_worker_behind(tmp_path):
+    spec = tmp_path / "spec.toml"
+    spec.write_text(KILL_SPEC)
+    out = tmp_path / "run"
+    cells = out / "cells"
+    proc = subprocess.Popen(
+        cpfw_cmd("run", str(spec), "--out", str(out), "--quiet", "--workers", "2"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline and not list(cells.glob("*.nc")):
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.01)
+    workers = _descendants(proc.pid)
+    assert len(workers) >= 2, "the pool's workers should be running"
+    before = snapshot(cells)
+    os.kill(proc.pid, signal.SIGKILL)  # the parent only, as a crash or the OOM killer does
+    proc.wait(timeout=30)
+    deadline = time.monotonic() + 5
+    while _alive(workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    left = _alive(workers)
+    for pid in left:  # do not leak them into the rest of the test session
+        os.kill(pid, signal.SIGKILL)
+    assert not left, f"worker processes {left} outlived their parent by 5 s"
+    after = snapshot(cells)
+    assert all(after[n] == s for n, s in before.items())  # finished cells are intact
+    from cpfw.harness.lock import DirLock
+
+    with DirLock(out):  # the killed run's lock does not block the next run
+        pass
