@@ -46,6 +46,16 @@ def storage_error(exc: OSError, path: str | Path, note: str = "") -> StorageErro
     return err
 
 
+def _disk_full(folder: Path, margin: int = 1 << 20) -> bool:
+    """Less than ``margin`` bytes free under ``folder`` (False when that cannot be told)."""
+    import shutil
+
+    try:
+        return shutil.disk_usage(folder).free < margin
+    except OSError:
+        return False
+
+
 def ensure_dir(path: str | Path, note: str = "") -> Path:
     """Create the folder ``path`` (and its parents); a file in the way or an OS error is a
     :class:`StorageError` naming the path."""
@@ -76,6 +86,10 @@ def write_atomic(path: str | Path, payload: bytes | Any, note: str = "") -> None
         os.replace(tmp, path)
     except OSError as exc:
         raise storage_error(exc, path, note) from exc
+    except RuntimeError as exc:  # the netCDF/HDF5 library reports a full disk as "HDF error"
+        if _disk_full(path.parent):
+            raise storage_error(OSError(errno.ENOSPC, "no space"), path, note) from exc
+        raise StorageError(f"cannot write {path} ({exc})" + (f" ({note})" if note else "")) from exc
     finally:
         try:
             tmp.unlink(missing_ok=True)

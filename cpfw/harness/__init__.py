@@ -21,6 +21,7 @@ from typing import Any, TextIO
 
 import xarray as xr
 
+from .._fileio import ensure_dir
 from ..errors import ParameterError, StorageWarning
 from .cells import CellKey, ensure_plugins, make_data, make_filter_for
 from .executors import EXECUTORS, run_cells
@@ -175,8 +176,6 @@ def compare(
     with contextlib.ExitStack() as stack:
         outdir = None
         if out is not None:
-            from .._fileio import ensure_dir
-
             stack.enter_context(DirLock(ensure_dir(out)))
             outdir = prepare_dir(out, spec)
         progress = Progress(len(keys), quiet=quiet, stream=progress_stream or sys.stderr)

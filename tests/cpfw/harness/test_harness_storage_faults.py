@@ -195,6 +195,26 @@ def test_disk_full_during_a_cell_write(tmp_path, monkeypatch):
     assert all(now[n] == snap[n] for n in snap)
 
 
+def test_disk_full_reported_by_the_hdf5_library(tmp_path, monkeypatch):
+    # netCDF4 reports a full disk as a RuntimeError ("NetCDF: HDF error"), not an OSError
+    import shutil
+
+    out = tmp_path / "out"
+
+    def to_netcdf(self, path=None, *args, **kwargs):
+        raise RuntimeError("NetCDF: HDF error")
+
+    monkeypatch.setattr(xr.Dataset, "to_netcdf", to_netcdf)
+    usage = shutil.disk_usage(tmp_path)
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: usage._replace(free=0))
+    with pytest.raises(StorageError, match=r"^no space left on device: .*cells"):
+        cpfw.compare(SPEC, out=out, executor="serial", quiet=True)
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: usage)
+    with pytest.raises(StorageError, match=r"^cannot write .*NetCDF: HDF error"):
+        cpfw.compare(SPEC, out=out, executor="serial", quiet=True)
+    assert not list((out / "cells").iterdir())
+
+
 def test_disk_full_while_writing_results_keeps_every_cell(done, monkeypatch):
     out, snap, nmse = done
     (out / "results.nc").unlink()
