@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from ..errors import ParameterError
+from ..errors import ParameterError, StorageError
 from .filter_coords import filter_coords
 
 __all__ = ["load", "load_estimates", "is_experiment", "experiment_dirs", "ESTIMATES"]
@@ -86,8 +86,15 @@ def _open_results(path: Path, shown: str, name: str) -> xr.Dataset:
             f"{shown!r} has no results.nc (the experiment has not finished; rerun "
             "cpfw run with the same spec to resume it)",
         )
-    with xr.open_dataset(results, engine="netcdf4") as ds:
-        return ds.load()
+    try:
+        with xr.open_dataset(results, engine="netcdf4") as ds:
+            return ds.load()
+    except Exception as exc:
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise StorageError(
+            f"{results} cannot be read ({text}): run the same `cpfw run SPEC --out "
+            f"{results.parent}` again to rebuild it from the cell files"
+        ) from exc
 
 
 def load(path: str | Path, *, name: str = "path") -> xr.Dataset | xr.DataTree:
