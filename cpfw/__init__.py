@@ -90,6 +90,9 @@ def make_model(name: str, *, rng: RngLike = 0, **params: Any) -> Model:
 
 def make_filter(name: str, model: Model, **params: Any) -> Filter:
     """The filter plugin ``name`` for ``model`` (N, rng, kernel, constraint, resampler, ...)."""
+    from .validation import check_model
+
+    check_model("model", model)
     return get_registry().make("filters", name, model, **params)
 
 

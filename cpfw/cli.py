@@ -2,21 +2,42 @@
 
     cpfw plugins
     cpfw simulate --model lorenz96 --param d_x=100 --seed 0 --out data.nc
+    cpfw [--debug] run spec.toml --out DIR
 
-Argument errors exit with status 2 and one line on stderr.
+Every failure prints one line to stderr, ``cpfw: error: ...`` (the traceback too with ``--debug``),
+and exits with a documented status (docs/architecture.md#failures):
+
+- 2: a usage error, a bad spec or parameter, an unknown plugin (:class:`UsageError`,
+  :class:`cpfw.ParameterError`, :class:`cpfw.PluginError`);
+- 1: a runtime fault: storage (:class:`cpfw.StorageError`, any OSError such as a full disk),
+  numerics (:class:`cpfw.NumericalError`), failed cells, or any unexpected exception;
+- 130: interrupted (Ctrl-C).
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import sys
+import traceback
+import warnings
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
-from .errors import CpfwError
+from .errors import CpfwError, NumericalError, ParameterError, PluginError, StorageError
 
-__all__ = ["main", "parse_param"]
+__all__ = ["EXIT_STATUS_HELP", "describe_failure", "main", "parse_param"]
+
+#: The exit statuses, as shown by ``cpfw --help`` and ``cpfw run --help``.
+EXIT_STATUS_HELP = """exit status:
+  0    success
+  1    a runtime fault: failed cells, storage (disk full, read-only, corrupt files),
+       numerics (a diverged simulation), or an unexpected error (rerun with --debug)
+  2    a usage error, a bad spec or parameter, an unknown plugin
+  130  interrupted (Ctrl-C)
+every failure prints one line to stderr; --debug adds the traceback"""
 
 
 class UsageError(Exception):
@@ -56,22 +77,46 @@ def _cmd_plugins(args: argparse.Namespace) -> int:
     return 0
 
 
+def check_output_file(out: str) -> Path:
+    """``--out`` as a Path to a file that can be created: its folder exists, it is no directory."""
+    path = Path(out)
+    if path.is_dir():
+        raise ParameterError("out", f"{out} is a directory; give a file name such as data.nc")
+    parent = path.parent
+    if not parent.is_dir():
+        what = "is not a directory" if parent.exists() else "does not exist"
+        raise ParameterError("out", f"the folder {parent} of {out} {what}; create it first")
+    return path
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     import cpfw
 
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    out = check_output_file(args.out)
     params = dict(parse_param(p) for p in args.param)
     model = cpfw.make_model(args.model, rng=args.seed, **params)
     ds = cpfw.simulate(model, rng=args.seed + 1)
-    ds.to_netcdf(args.out)
+    try:
+        ds.to_netcdf(out)
+    except OSError as exc:
+        raise StorageError(_os_error_line(exc, out)) from exc
     print(f"wrote {args.out}: truth {tuple(ds['truth'].shape)}, y {tuple(ds['y'].shape)}")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
-        prog="cpfw", description="Constrained particle filters for continuous-discrete models"
+        prog="cpfw",
+        description="Constrained particle filters for continuous-discrete models",
+        epilog=EXIT_STATUS_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--version", action="store_true", help="print the version and exit")
+    p.add_argument(
+        "--debug", action="store_true", help="print the traceback of a failure (a global flag)"
+    )
     sub = p.add_subparsers(dest="command", parser_class=_Parser)
     sp = sub.add_parser("plugins", help="list every registered plugin by kind")
     sp.set_defaults(func=_cmd_plugins)
@@ -89,6 +134,10 @@ def build_parser() -> argparse.ArgumentParser:
     ss.set_defaults(func=_cmd_simulate)
     for extra in _EXTRA_COMMANDS:
         extra(sub)
+    for cmd in sub.choices.values():  # --debug is also accepted after the command
+        cmd.add_argument(
+            "--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS
+        )
     return p
 
 
@@ -96,14 +145,64 @@ def build_parser() -> argparse.ArgumentParser:
 _EXTRA_COMMANDS: list = []
 
 
+def _os_error_line(exc: OSError, path: Any = None) -> str:
+    """One line for an OSError: what went wrong and the path (ENOSPC: "no space left on device")."""
+    where = getattr(exc, "filename", None) or path
+    if exc.errno == errno.ENOSPC:
+        reason = "no space left on device"
+    elif exc.errno == errno.EROFS:
+        reason = "read-only file system"
+    elif exc.errno in (errno.EACCES, errno.EPERM):
+        reason = "permission denied"
+    else:
+        reason = exc.strerror or str(exc) or type(exc).__name__
+    return f"{reason}: {where}" if where else reason
+
+
+def describe_failure(exc: BaseException) -> tuple[str, int]:
+    """(one line, exit status) for an exception that ended a command."""
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted", 130
+    if isinstance(exc, UsageError | ParameterError | PluginError):
+        return str(exc), 2
+    if isinstance(exc, StorageError | NumericalError | CpfwError):
+        return str(exc), 1
+    if isinstance(exc, OSError):
+        return _os_error_line(exc), 1
+    if isinstance(exc, MemoryError):
+        return "out of memory (MemoryError); try smaller sizes (N, d_x, n_obs)", 1
+    text = str(exc) or repr(exc)
+    return f"unexpected {type(exc).__name__}: {text} (rerun with --debug for the traceback)", 1
+
+
+def _one_line(text: str) -> str:
+    lines = [ln.strip() for ln in str(text).splitlines() if ln.strip()]
+    return "; ".join(lines) or "(no message)"
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning as one line on stderr (no source line), so output stays one line per event."""
+    print(f"cpfw: warning: {_one_line(f'{category.__name__}: {message}')}", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``cpfw`` command line with ``argv`` (default: sys.argv[1:]); returns the exit status.
+
+    Failures are never raised: each prints one line ``cpfw: error: ...`` to stderr and returns the
+    status of :data:`EXIT_STATUS_HELP` (with ``--debug`` the traceback is printed first).
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    old_show = warnings.showwarning
+    warnings.showwarning = _show_warning
     try:
-        from . import harness  # noqa: F401  (registers its commands when present)
-    except ImportError:
-        pass
-    parser = build_parser()
-    try:
+        try:
+            from . import harness  # noqa: F401  (registers its commands when present)
+        except ImportError:
+            pass
+        parser = build_parser()
         args = parser.parse_args(argv)
+        debug = bool(getattr(args, "debug", False))
         if args.version:
             from ._version import __version__
 
@@ -112,12 +211,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command is None:
             raise UsageError("a command is required: " + ", ".join(_command_names(parser)))
         return int(args.func(args) or 0)
-    except UsageError as exc:
-        print(f"cpfw: error: {exc}", file=sys.stderr)
-        return 2
-    except CpfwError as exc:
-        print(f"cpfw: error: {exc}", file=sys.stderr)
-        return 2
+    except SystemExit:  # --help, --version of argparse
+        raise
+    except BaseException as exc:  # noqa: BLE001  (the one top-level handler)
+        if debug:
+            traceback.print_exception(exc, file=sys.stderr)
+        line, status = describe_failure(exc)
+        print(f"cpfw: error: {_one_line(line)}", file=sys.stderr)
+        return status
+    finally:
+        warnings.showwarning = old_show
 
 
 def _command_names(parser: argparse.ArgumentParser) -> list[str]:

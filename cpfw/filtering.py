@@ -20,6 +20,7 @@ from .protocols import Constraint, Kernel, Model, Propagation, Window
 from .registry import get_registry
 from .results import cf_attrs
 from .rng import RngLike, as_generator
+from .validation import as_float_array, check_model, check_plugin_name
 
 __all__ = ["FilterBase", "observations_array", "resolve_constraint"]
 
@@ -32,6 +33,10 @@ def observations_array(model: Model, zs: Any) -> np.ndarray:
     """
     M, d_y = model.times.size - 1, model.d_y
     if isinstance(zs, xr.Dataset):
+        if "y" not in zs.variables:
+            raise ParameterError(
+                "zs", f"a Dataset of observations needs a 'y' variable; it has {list(zs.variables)}"
+            )
         zs = zs["y"]
     if isinstance(zs, xr.DataArray):
         if "time" not in zs.dims:
@@ -43,7 +48,7 @@ def observations_array(model: Model, zs: Any) -> np.ndarray:
                 "zs", "its time coordinate does not contain the model's observation times t_1..t_M"
             ) from None
         zs = zs.transpose("time", ...).values
-    z = np.asarray(zs, dtype=float)
+    z = as_float_array("zs", zs, finite=False)
     if z.ndim == 1 and d_y == 1:
         z = z[:, None]
     if z.ndim != 2 or z.shape[1] != d_y:
@@ -60,6 +65,7 @@ def resolve_constraint(constraint: str | Constraint | None) -> Constraint | None
     if constraint is None:
         return None
     if isinstance(constraint, str):
+        check_plugin_name("constraint", constraint, "constraints")
         return get_registry().make("constraints", constraint)
     if not callable(getattr(constraint, "constrain", None)):
         raise ParameterError(
@@ -86,7 +92,7 @@ class FilterBase:
     name = "filter"
 
     def __init__(self, model: Model, *, rng: RngLike, kernel: str | Kernel | None = None):
-        self.model = model
+        self.model = check_model("model", model)
         self.rng = as_generator(rng)
         self.kernel = resolve_kernel(model, kernel)
         self.n = 0
@@ -107,10 +113,7 @@ class FilterBase:
         """
         if z is None:
             return None
-        try:
-            z = np.asarray(z, dtype=float)
-        except (TypeError, ValueError):
-            raise ParameterError(name, f"expected a ({self.model.d_y},) float array") from None
+        z = as_float_array(name, z, finite=False)
         if z.ndim == 0 and self.model.d_y == 1:
             z = z.reshape(1)
         if z.shape != (self.model.d_y,):

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from .errors import ParameterError
 from .observation import LinearGaussianObservation
 from .protocols import NoiseType
 from .validation import check_increasing, check_int, check_positive
@@ -23,13 +24,45 @@ def n_steps(t0: float, t1: float, h: float) -> int:
     return max(1, math.ceil(round((t1 - t0) / h, 9)))
 
 
-def observation_times(times=None, dt_obs=None, n_obs=None, t0: float = 0.0) -> np.ndarray:
-    """t_0..t_M from explicit ``times`` or from ``dt_obs`` and ``n_obs`` (a uniform grid)."""
+#: Most integration steps one observation window may take (a longer window is a wrong unit or h).
+MAX_WINDOW_STEPS = 2**31
+
+
+def observation_times(
+    times=None, dt_obs=None, n_obs=None, t0: float = 0.0, h: float | None = None
+) -> np.ndarray:
+    """t_0..t_M from explicit ``times`` or from ``dt_obs`` and ``n_obs`` (a uniform grid).
+
+    With ``h`` (the integration step) a window needing more than MAX_WINDOW_STEPS steps is refused,
+    naming ``times`` or ``dt_obs``, whichever was given.
+    """
     if times is not None:
-        return check_increasing("times", times)
-    dt = check_positive("dt_obs", dt_obs)
-    m = check_int("n_obs", n_obs, minimum=1)
-    return t0 + dt * np.arange(m + 1, dtype=float)
+        name = "times"
+        t = check_increasing("times", times)
+    else:
+        name = "dt_obs"
+        dt = check_positive("dt_obs", dt_obs)
+        m = check_int("n_obs", n_obs, minimum=1)
+        with np.errstate(over="ignore"):
+            t = t0 + dt * np.arange(m + 1, dtype=float)
+        if not np.isfinite(t[-1]):
+            raise ParameterError("dt_obs", f"dt_obs * n_obs overflows a float64, got {dt!r}")
+    if h is not None:
+        check_window_steps(name, t, check_positive("h", h))
+    return t
+
+
+def check_window_steps(name: str, times: np.ndarray, h: float) -> None:
+    """Refuse observation times whose longest window needs more than MAX_WINDOW_STEPS steps of h."""
+    longest = float(np.max(np.diff(times)))
+    with np.errstate(over="ignore"):
+        steps = longest / h
+    if not steps <= MAX_WINDOW_STEPS:
+        raise ParameterError(
+            name,
+            f"a window of {longest:.6g} time units needs {steps:.3g} steps of h = {h:g}, more than "
+            f"{MAX_WINDOW_STEPS}; use shorter windows or a larger h",
+        )
 
 
 class SDEModel:
@@ -50,8 +83,9 @@ class SDEModel:
     obs_positions: np.ndarray | None = None
 
     def __init__(self, *, times: np.ndarray, h: float, H, R, d_x: int):
-        self.times = np.asarray(times, dtype=float)
+        self.times = check_increasing("times", times)
         self.h = check_positive("h", h)
+        check_window_steps("h", self.times, self.h)
         self.obs = LinearGaussianObservation(H, R, d_x)
 
     # -- observation model ---------------------------------------------------------------------

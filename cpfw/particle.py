@@ -28,7 +28,7 @@ from .filtering import FilterBase, resolve_constraint
 from .protocols import Constraint, Kernel, Model, Resampler
 from .registry import get_registry
 from .rng import RngLike
-from .validation import check_int, check_unit_interval
+from .validation import check_int, check_plugin_name, check_unit_interval
 
 __all__ = [
     "ParticleFilter",
@@ -67,6 +67,7 @@ def log_normalise(logw: np.ndarray) -> tuple[np.ndarray, float]:
 def resolve_resampler(resampler: str | Resampler) -> Resampler:
     """A resampler plugin by name, or a callable ``(weights, rng) -> ancestors`` as given."""
     if isinstance(resampler, str):
+        check_plugin_name("resampler", resampler, "resamplers")
         return get_registry().make("resamplers", resampler)
     if not callable(resampler):
         raise ParameterError(

@@ -8,6 +8,7 @@ fails to import is a :class:`~cpfw.errors.PluginLoadWarning` and everything else
 from __future__ import annotations
 
 import inspect
+import re
 import warnings
 from dataclasses import dataclass
 from importlib import metadata
@@ -22,6 +23,7 @@ from .protocols import PluginSpec
 __all__ = ["Registry", "RegisteredPlugin", "get_registry", "register", "unregister", "plugins"]
 
 ENTRY_POINT_GROUP = "cpfw"
+_UNEXPECTED_KEYWORD = re.compile(r"unexpected keyword argument '(\w+)'")
 
 
 @dataclass(frozen=True)
@@ -142,7 +144,17 @@ class Registry:
         """Build the plugin ``name`` of ``kind`` through its factory, checking parameter names first."""
         plugin = self.get(kind, name)
         _check_params(plugin, params)
-        return plugin.factory(*args, **params)
+        if accepted_parameters(plugin.factory) is not None:
+            return plugin.factory(*args, **params)
+        try:  # a factory taking **params forwards them: name a key nobody accepted
+            return plugin.factory(*args, **params)
+        except TypeError as exc:
+            m = _UNEXPECTED_KEYWORD.search(str(exc))
+            if m is None or m.group(1) not in params:
+                raise
+            raise ParameterError(
+                m.group(1), f"not a parameter of {plugin.kind[:-1]} {plugin.name!r} ({exc})"
+            ) from None
 
 
 def accepted_parameters(factory: Any) -> list[str] | None:

@@ -9,6 +9,7 @@ from .kernels import resolve_kernel
 from .protocols import Kernel, Model
 from .results import cf_attrs
 from .rng import RngLike, as_generator
+from .validation import check_model
 
 __all__ = ["simulate", "time_coords"]
 
@@ -31,6 +32,7 @@ def simulate(model: Model, rng: RngLike, kernel: str | Kernel | None = None) -> 
         observed state index where the model has one. The truth is integrated with the model's
         default scheme (``kernel=None``) at step ``model.h``.
     """
+    check_model("model", model)
     gen = as_generator(rng)
     k = resolve_kernel(model, kernel)
     t = model.times

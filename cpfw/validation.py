@@ -12,9 +12,13 @@ import numpy as np
 from .errors import ParameterError
 
 __all__ = [
+    "as_float_array",
+    "check_float",
     "check_positive",
     "check_nonnegative",
+    "check_std",
     "check_int",
+    "check_bool",
     "check_choice",
     "check_matrix",
     "check_vector",
@@ -22,91 +26,175 @@ __all__ = [
     "check_psd",
     "check_increasing",
     "check_unit_interval",
+    "check_model",
+    "check_states",
+    "check_window",
+    "check_plugin_name",
 ]
+
+#: Smallest and largest standard deviation whose square (a variance) and its inverse are normal
+#: float64 numbers: beyond them R = sigma^2 I underflows to 0 or overflows to inf.
+STD_MIN = float(np.sqrt(np.finfo(np.float64).tiny)) * 2.0
+STD_MAX = 1.0 / STD_MIN
+
+
+def _type_name(value) -> str:
+    return type(value).__name__
+
+
+def check_float(name: str, value: float, *, finite: bool = True) -> float:
+    """Return ``value`` as a Python float: a real number, not a bool, a string or None.
+
+    ``finite=False`` lets +-inf through (NaN never). A 0-d real array counts as a number.
+    """
+    if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf":
+        value = value.item()
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.number):
+        raise ParameterError(name, f"expected a real number, got {_type_name(value)} {value!r}")
+    if isinstance(value, complex | np.complexfloating):
+        raise ParameterError(name, f"expected a real number, got the complex {value!r}")
+    try:
+        v = float(value)
+    except OverflowError:  # an int too large for a float
+        raise ParameterError(name, f"is too large for a float64, got {value!r}") from None
+    if np.isnan(v) or (finite and not np.isfinite(v)):
+        raise ParameterError(name, f"must be a finite number, got {value!r}")
+    return v
 
 
 def check_positive(name: str, value: float) -> float:
-    """Return ``float(value)`` if it is finite and > 0."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(name, f"expected a positive number, got {value!r}") from None
-    if not np.isfinite(v) or v <= 0:
+    """Return ``float(value)`` if it is a finite real number > 0."""
+    v = check_float(name, value)
+    if v <= 0:
         raise ParameterError(name, f"must be a finite number > 0, got {value!r}")
     return v
 
 
 def check_nonnegative(name: str, value: float) -> float:
-    """Return ``float(value)`` if it is finite and >= 0."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(name, f"expected a number >= 0, got {value!r}") from None
-    if not np.isfinite(v) or v < 0:
+    """Return ``float(value)`` if it is a finite real number >= 0."""
+    v = check_float(name, value)
+    if v < 0:
         raise ParameterError(name, f"must be a finite number >= 0, got {value!r}")
+    return v
+
+
+def check_std(name: str, value: float, *, allow_zero: bool = False) -> float:
+    """Return a standard deviation whose variance ``value**2`` and its inverse are finite.
+
+    Accepted: STD_MIN <= value <= STD_MAX (about 3e-154 .. 3e153), or 0 with ``allow_zero``. A
+    value outside would make a covariance such as R = sigma^2 I underflow to 0 or overflow.
+    """
+    v = check_nonnegative(name, value) if allow_zero else check_positive(name, value)
+    if v == 0:
+        return v
+    if not STD_MIN <= v <= STD_MAX:
+        raise ParameterError(
+            name,
+            f"must lie in [{STD_MIN:.3g}, {STD_MAX:.3g}] (its square, a variance, must be a "
+            f"normal float64), got {value!r}",
+        )
     return v
 
 
 def check_unit_interval(name: str, value: float, *, open_left: bool = True) -> float:
     """Return ``float(value)`` if it lies in (0, 1] (or [0, 1] with ``open_left=False``)."""
+    rng = "(0, 1]" if open_left else "[0, 1]"
     try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(name, f"expected a number in (0, 1], got {value!r}") from None
+        v = check_float(name, value)
+    except ParameterError:
+        raise ParameterError(name, f"expected a number in {rng}, got {value!r}") from None
     lo_ok = v > 0 if open_left else v >= 0
     if not (lo_ok and v <= 1):
-        rng = "(0, 1]" if open_left else "[0, 1]"
         raise ParameterError(name, f"must lie in {rng}, got {value!r}")
     return v
 
 
 def check_int(name: str, value: int, *, minimum: int | None = None) -> int:
-    """Return ``int(value)`` if it is an integer (not a bool) and >= ``minimum``."""
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        if isinstance(value, float) and value.is_integer():
+    """Return ``int(value)`` if it is an integer (not a bool; 8.0 is 8) and >= ``minimum``."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+        if isinstance(value, float | np.floating) and float(value).is_integer():
             value = int(value)
         else:
-            raise ParameterError(name, f"expected an integer, got {value!r}")
+            raise ParameterError(name, f"expected an integer, got {_type_name(value)} {value!r}")
     v = int(value)
     if minimum is not None and v < minimum:
         raise ParameterError(name, f"must be an integer >= {minimum}, got {v}")
     return v
 
 
+def check_bool(name: str, value: bool) -> bool:
+    """Return ``value`` if it is True or False."""
+    if not isinstance(value, bool | np.bool_):
+        raise ParameterError(name, f"must be True or False, got {value!r}")
+    return bool(value)
+
+
 def check_choice(name: str, value: str, choices: Sequence[str]) -> str:
     """Return ``value`` if it is one of ``choices``."""
-    if value not in choices:
+    if not isinstance(value, str) or value not in choices:
         raise ParameterError(name, f"must be one of {', '.join(map(repr, choices))}; got {value!r}")
     return value
 
 
+def as_float_array(name: str, value, *, finite: bool = True) -> np.ndarray:
+    """``value`` as a float64 array: real numbers only (no strings, bools, None, complex, ragged).
+
+    NaN is refused with ``finite=True``; with ``finite=False`` NaN and +-inf pass (missing
+    observations). Raises ParameterError naming ``name`` otherwise.
+    """
+    if value is None or isinstance(value, str | bytes):
+        raise ParameterError(name, f"expected an array of real numbers, got {value!r}")
+    try:
+        raw = np.asarray(value)
+    except (ValueError, TypeError):  # ragged nested lists
+        raw = None
+    if raw is None or raw.dtype == object:
+        raise ParameterError(
+            name, "expected a rectangular array of real numbers (rows of equal length)"
+        )
+    kind = raw.dtype.kind
+    if kind == "c":
+        raise ParameterError(name, "expected real numbers, got complex ones (no silent cast)")
+    if kind in "bUSVMmO" or kind not in "iuf":
+        what = {"b": "booleans", "U": "strings", "S": "bytes"}.get(kind, f"dtype {raw.dtype}")
+        raise ParameterError(name, f"expected an array of real numbers, got {what}")
+    with np.errstate(over="ignore"):
+        a = raw.astype(np.float64, copy=False)
+    if finite and not np.all(np.isfinite(a)):
+        raise ParameterError(name, "must contain only finite numbers")
+    return a
+
+
 def check_matrix(name: str, value, shape: tuple[int | None, int | None]) -> np.ndarray:
-    """Return ``value`` as a finite float64 2-D array of ``shape`` (None: any size on that axis)."""
-    a = (
-        np.array(value, dtype=float, ndmin=2)
-        if np.ndim(value) < 2
-        else np.array(value, dtype=float)
-    )
+    """Return ``value`` as a finite float64 2-D array of ``shape`` (None: any size on that axis).
+
+    A scalar or a vector is read as a 1 x n matrix; a matrix with no rows or no columns is refused.
+    """
+    a = as_float_array(name, value)
+    if a.ndim < 2:
+        a = a.reshape(1, -1) if a.ndim == 1 else a.reshape(1, 1)
     if a.ndim != 2:
         raise ParameterError(name, f"expected a 2-D matrix, got an array with {a.ndim} dimensions")
+    if 0 in a.shape:
+        raise ParameterError(
+            name, f"expected a matrix with at least one row and one column, got shape {a.shape}"
+        )
     for axis, want in enumerate(shape):
         if want is not None and a.shape[axis] != want:
             want_s = "x".join("*" if s is None else str(s) for s in shape)
             raise ParameterError(name, f"expected shape {want_s}, got {a.shape[0]}x{a.shape[1]}")
-    if not np.all(np.isfinite(a)):
-        raise ParameterError(name, "must contain only finite numbers")
     return np.ascontiguousarray(a)
 
 
 def check_vector(name: str, value, size: int | None = None) -> np.ndarray:
-    """Return ``value`` as a finite float64 1-D array (of length ``size`` if given)."""
-    a = np.atleast_1d(np.asarray(value, dtype=float))
+    """Return ``value`` as a finite, non-empty float64 1-D array (of length ``size`` if given)."""
+    a = np.atleast_1d(as_float_array(name, value))
     if a.ndim != 1:
         raise ParameterError(name, f"expected a vector, got an array of shape {a.shape}")
     if size is not None and a.shape[0] != size:
         raise ParameterError(name, f"expected length {size}, got {a.shape[0]}")
-    if not np.all(np.isfinite(a)):
-        raise ParameterError(name, "must contain only finite numbers")
+    if a.size == 0:
+        raise ParameterError(name, "expected a non-empty vector")
     return a
 
 
@@ -148,3 +236,56 @@ def check_increasing(name: str, value) -> np.ndarray:
             name, f"must be strictly increasing; entry {i + 1} ({t[i + 1]}) <= {t[i]}"
         )
     return t
+
+
+_MODEL_ATTRS = ("times", "d_x", "d_y", "h", "scheme", "sample_prior", "drift")
+
+
+def check_model(name: str, model) -> object:
+    """Return ``model`` if it looks like a :class:`cpfw.protocols.Model` (times, d_x, d_y, h,
+    scheme, drift, sample_prior), e.g. what :func:`cpfw.make_model` returns; else ParameterError."""
+    missing = [a for a in _MODEL_ATTRS if not hasattr(model, a)]
+    if missing:
+        hint = " (build one with cpfw.make_model(name, ...))" if isinstance(model, str) else ""
+        raise ParameterError(
+            name,
+            f"expected a model (cpfw.make_model), got {_type_name(model)} {model!r:.60}{hint}; "
+            f"it lacks {', '.join(missing)}",
+        )
+    return model
+
+
+def check_states(name: str, x, d_x: int) -> np.ndarray:
+    """``x`` as an (N, d_x) real float array (N >= 0), the shape of a particle set or ensemble.
+
+    Non-finite entries are let through (a diverged filter is reported by the filter, not here).
+    """
+    if isinstance(x, np.ndarray) and x.dtype == np.float64:
+        a = x
+    else:
+        a = as_float_array(name, x, finite=False)
+    if a.ndim != 2 or a.shape[1] != d_x:
+        raise ParameterError(
+            name, f"expected an (N, {d_x}) array of states for this model, got shape {a.shape}"
+        )
+    return a
+
+
+def check_window(t0: float, t1: float) -> tuple[float, float]:
+    """(t0, t1) as finite floats with t1 >= t0 (a window of a kernel)."""
+    a = check_float("t0", t0)
+    b = check_float("t1", t1)
+    if b < a:
+        raise ParameterError("t1", f"must be >= t0 = {a}, got {b}")
+    return a, b
+
+
+def check_plugin_name(name: str, value, kind: str) -> str:
+    """Return ``value`` if it names a registered plugin of ``kind`` ("schemes", "resamplers", ...)."""
+    from .registry import get_registry
+
+    entries = get_registry().catalogue().get(kind, {})
+    if not isinstance(value, str) or value not in entries:
+        known = ", ".join(sorted(entries)) or "(none)"
+        raise ParameterError(name, f"unknown {kind[:-1]} {value!r}; registered: {known}")
+    return value

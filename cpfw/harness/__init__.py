@@ -69,10 +69,20 @@ def cell_keys(spec: Spec) -> list[CellKey]:
 def validate(spec: Spec) -> None:
     """Check a spec before any work: plugin and parameter names, then a dry build of every model
     sweep point and every filter configuration (run 0 streams), so a bad value fails at once with
-    the key and line named."""
-    ensure_plugins(spec.plugins)
+    the key and line named. Also refused here: a ``plugins`` module that does not import, and
+    ``particle_times`` beyond a model's n_obs."""
+    for name in spec.plugins:
+        try:
+            ensure_plugins([name])
+        except Exception as exc:  # noqa: BLE001  (any import failure of a user module)
+            raise SpecError(
+                "plugins",
+                f"cannot import the plugin module {name!r}: {type(exc).__name__}: {exc} "
+                f"{spec.locate(('plugins',))}",
+            ) from None
     spec.check_plugins()
     first_model = None
+    pt = spec.output.get("particle_times") if spec.output.get("keep") == "particles" else None
     for mp in spec.model_points():
         try:
             model, _ = _dry_model(spec, mp)
@@ -83,14 +93,27 @@ def validate(spec: Spec) -> None:
                 f"model.{exc.parameter}", f"{exc} {spec.locate(('model', exc.parameter))}"
             ) from None
         first_model = first_model or model
+        if pt and max(pt) > model.n_obs:
+            path = ("output", "particle_times")
+            raise SpecError(
+                ".".join(path),
+                f"observation index {max(pt)} is beyond the model's n_obs = {model.n_obs} "
+                f"(indices run 1..{model.n_obs}) {spec.locate(path)}",
+            )
     for label in spec.filters:
+        cfg = spec.filters[label]
         for fp in spec.filter_points(label):
             try:
                 make_filter_for(spec, CellKey(label, spec.model_points()[0], fp, 0), first_model)
             except ParameterError as exc:
-                path = ("filters", label, exc.parameter)
-                if exc.parameter not in spec.filters[label]:
+                if isinstance(exc, SpecError):
+                    raise
+                if exc.parameter in cfg:
+                    path = ("filters", label, exc.parameter)
+                elif exc.parameter in cfg.get("constraint_params", {}):
                     path = ("filters", label, "constraint_params", exc.parameter)
+                else:  # a parameter the spec does not set (e.g. model): the filter's table
+                    path = ("filters", label)
                 raise SpecError(".".join(path), f"{exc} {spec.locate(path)}") from None
 
 

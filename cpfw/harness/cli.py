@@ -6,7 +6,9 @@
     cpfw reproduce erdogan2026 [--quick] [--out DIR] [--executor ...] [--quiet]
 
 ``run`` and ``reproduce`` exit with status 1 when some cells failed (their tracebacks are in the
-cell files and in the ``error`` variable of results.nc), 0 otherwise.
+cell files and in the ``error`` variable of results.nc), 0 otherwise; the other statuses are those
+of every command (:data:`cpfw.cli.EXIT_STATUS_HELP`): 2 for a bad spec or usage, 1 for a runtime
+fault, 130 for Ctrl-C, each with one line on stderr.
 """
 
 from __future__ import annotations
@@ -50,14 +52,16 @@ def _exec_kwargs(args) -> dict:
     )
 
 
-def _report(out, summary) -> int:
+def _report(out, summary, first: list[str] | None = None) -> int:
+    """The summary line on stdout; with failed cells one line on stderr (the first failure) and 1."""
     print(
         f"{out}: {summary['total']} cells ({summary['computed']} computed, "
         f"{summary['skipped']} skipped, {summary['failed']} failed)"
     )
     if summary["failed"]:
+        where = f" (first: {first[0].strip()})" if first else ""
         print(
-            f"cpfw: {summary['failed']} cells failed; tracebacks in the cell files and in "
+            f"cpfw: {summary['failed']} cells failed{where}; tracebacks in the cell files and in "
             f"the 'error' variable of {out}/results.nc",
             file=sys.stderr,
         )
@@ -67,12 +71,14 @@ def _report(out, summary) -> int:
 
 def _failed_lines(ds, limit=5) -> list[str]:
     lines = []
-    err = ds["error"].stack(cell=ds["error"].dims)
+    dims = ds["error"].dims
+    err = ds["error"].stack(cell=dims)
     for c in err["cell"].values:
         text = str(err.sel(cell=c).values)
         if text:
             last = text.strip().splitlines()[-1] if text.strip() else ""
-            lines.append(f"  {c}: {last}")
+            where = ", ".join(f"{d}={v}" for d, v in zip(dims, c, strict=True))
+            lines.append(f"  {where}: {last}")
         if len(lines) >= limit:
             break
     return lines
@@ -82,9 +88,7 @@ def _cmd_run(args) -> int:
     from . import compare, last_summary
 
     ds = compare(args.spec, out=args.out, **_exec_kwargs(args))
-    for line in _failed_lines(ds) if last_summary["failed"] else []:
-        print(line, file=sys.stderr)
-    return _report(args.out, last_summary)
+    return _report(args.out, last_summary, _failed_lines(ds, limit=1))
 
 
 def _cmd_plot(args) -> int:
@@ -128,9 +132,18 @@ def _cmd_reproduce(args) -> int:
 
 
 def _add_commands(sub) -> None:
+    from ..cli import EXIT_STATUS_HELP
     from .reproduce import EXPERIMENTS
 
-    r = sub.add_parser("run", help="run an experiment spec (TOML) into an output directory")
+    r = sub.add_parser(
+        "run",
+        help="run an experiment spec (TOML) into an output directory",
+        description="Run every cell of an experiment spec into an output directory; a rerun "
+        "resumes it. A spec is as trusted as code: its `plugins` list imports Python modules, so "
+        "run only specs you would run as a script.",
+        epilog=EXIT_STATUS_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     r.add_argument("spec", help="the experiment spec, a TOML file")
     r.add_argument("--out", required=True, help="output directory (a rerun resumes it)")
     _add_exec_args(r)
@@ -138,7 +151,12 @@ def _add_commands(sub) -> None:
     p = sub.add_parser("plot", help="draw the figures of an experiment directory (PNG)")
     p.add_argument("dir", help="an experiment directory written by cpfw run")
     p.set_defaults(func=_cmd_plot)
-    q = sub.add_parser("reproduce", help="run a published experiment and draw its figures")
+    q = sub.add_parser(
+        "reproduce",
+        help="run a published experiment and draw its figures",
+        epilog=EXIT_STATUS_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     q.add_argument("experiment", choices=sorted(EXPERIMENTS), help="which experiment")
     q.add_argument("--quick", action="store_true", help="a small version (about a minute)")
     q.add_argument("--out", default=None, help="output directory (default: ./<experiment>[-quick])")

@@ -68,6 +68,8 @@ RESERVED_DIMS = ("filter", "run", "time", "state", "obs", "particle", "kept_time
 _LABEL_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
 #: Keys of a filter table read by the harness (the rest go to the filter factory).
 FILTER_META = ("filter", "constraint", "constraint_params")
+#: Parameters whose string values name plugins of a kind, checked against the registry.
+PLUGIN_NAME_PARAMS = {"scheme": "schemes", "kernel": "schemes", "resampler": "resamplers"}
 
 
 class SpecError(ParameterError):
@@ -128,6 +130,15 @@ class Sweep:
     name: str
     values: tuple
     path: tuple[str, ...]
+
+
+def _sweep_key(value: Any) -> tuple:
+    """What makes two sweep values the same: numbers by value (8 == 8.0), bools apart from them."""
+    if isinstance(value, bool):
+        return ("bool", value)
+    if isinstance(value, int | float):
+        return ("number", float(value))
+    return ("other", json.dumps(to_jsonable(value), sort_keys=True))
 
 
 def _is_literal(value: Any) -> bool:
@@ -195,7 +206,7 @@ class Spec:
     def from_toml(cls, path: str | Path) -> Spec:
         """Read a TOML spec file (tomllib); errors name the key and the line."""
         path = Path(path)
-        text = path.read_text(encoding="utf-8")
+        text = read_spec_text(path)
         try:
             d = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
@@ -237,8 +248,13 @@ class Spec:
                     f"a sweep takes scalars (write a list-valued parameter as {{value = [...]}}), "
                     f"got {bad[0]!r}",
                 )
-            if len(set(map(json.dumps, to_jsonable(value)))) != len(value):
-                raise self._err(path, f"a sweep has repeated values: {value!r}")
+            keys = [_sweep_key(v) for v in value]
+            if len(set(keys)) != len(value):
+                first = next(v for i, v in enumerate(value) if keys[i] in keys[:i])
+                raise self._err(
+                    path,
+                    f"a sweep has repeated values ({first!r} twice, 8 and 8.0 count as one): {value!r}",
+                )
             return
         if isinstance(value, Mapping):
             raise self._err(
@@ -433,8 +449,10 @@ class Spec:
 
         reg = get_registry()
         self._check_factory(reg, "models", self.model["name"], ("model",), self.model, {"name"})
+        self._check_plugin_names(reg, ("model",), self.model)
         for label, cfg in self.filters.items():
             path = ("filters", label)
+            self._check_plugin_names(reg, path, cfg)
             self._check_factory(reg, "filters", cfg["filter"], path, cfg, set(FILTER_META))
             if "constraint" in cfg:
                 self._check_factory(
@@ -446,6 +464,22 @@ class Spec:
                     set(),
                     name_path=path + ("constraint",),
                 )
+
+    def _check_plugin_names(self, reg, path, params) -> None:
+        """``scheme``, ``kernel``, ``resampler`` values (each value of a sweep) name plugins."""
+        for key, kind in PLUGIN_NAME_PARAMS.items():
+            if key not in params:
+                continue
+            value = params[key]
+            for v in value if isinstance(value, list) else [value]:
+                if not isinstance(v, str):
+                    raise self._err(path + (key,), f"expected a {kind[:-1]} name, got {v!r}")
+                known = reg.catalogue()[kind]
+                if v not in known:
+                    raise self._err(
+                        path + (key,),
+                        f"unknown {kind[:-1]} {v!r}; registered: {', '.join(sorted(known))}",
+                    )
 
     def _check_factory(self, reg, kind, name, path, params, skip, name_path=None) -> None:
         from ..errors import UnknownPluginError
@@ -503,6 +537,28 @@ class Spec:
         """SHA-256 of the canonical JSON of :meth:`numbers_dict`."""
         text = json.dumps(self.numbers_dict(), sort_keys=True)
         return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def read_spec_text(path: Path) -> str:
+    """The UTF-8 text of a spec file; a missing, unreadable, non-file or non-UTF-8 path is a
+    SpecError (parameter ``spec``) saying which."""
+    if path.is_dir():
+        raise SpecError("spec", f"{path} is a directory; give the spec's TOML file")
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise SpecError("spec", f"{path}: no such file") from None
+    except PermissionError:
+        raise SpecError("spec", f"{path}: permission denied (cannot read the spec)") from None
+    except OSError as exc:
+        raise SpecError("spec", f"{path}: cannot be read ({exc.strerror or exc})") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise SpecError(
+            "spec", f"{path}: not UTF-8 text (byte 0x{data[exc.start]:02x} on line {line})"
+        ) from None
 
 
 def _resolve(value: Any, sweep: Sweep | None, index: int | None) -> Any:

@@ -149,6 +149,7 @@ class Barrier(ConstraintBase):
             raise ParameterError("precision", f"must be one of {PRECISIONS}, got {precision!r}")
         self.precision = precision
         self.as_proposal = as_proposal
+        self.needs_weights = as_proposal  # Girsanov log-weights correct the proposal
         self.fused = fused
         if as_proposal:
             prior_side, prior_box = None, None  # a proposal for pi_n starts from pi_0

@@ -41,6 +41,9 @@ class ConstraintBase:
     """
 
     name = "constraint"
+    #: True when the constraint changes the particle weights (proposal log-weights or a likelihood
+    #: mask): then it needs a weighted filter, and an ensemble Kalman filter refuses it up front.
+    needs_weights: bool = False
 
     def __init__(
         self,

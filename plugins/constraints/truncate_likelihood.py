@@ -35,6 +35,7 @@ class TruncateLikelihood(ConstraintBase):
     """
 
     name = "truncate_likelihood"
+    needs_weights = True  # the mask 1_{C_n} multiplies the weights
 
     def __init__(
         self,

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from cpfw.errors import ParameterError
-from cpfw.filtering import FilterBase
+from cpfw.filtering import FilterBase, resolve_constraint
 from cpfw.protocols import Constraint, Kernel, Model
 from cpfw.rng import RngLike
 from cpfw.validation import check_int
@@ -118,6 +118,14 @@ class EnsembleFilter(FilterBase):
         self.rot = check_rot(rot)
         self._check_model(model)
         super().__init__(model, rng=rng, kernel=kernel)
+        constraint = resolve_constraint(constraint)
+        if getattr(constraint, "needs_weights", False):
+            raise ParameterError(
+                "constraint",
+                f"{constraint.name!r} changes the particle weights (a proposal or a likelihood "
+                f"mask); an ensemble Kalman filter has no weights: use a constraint on the "
+                f"dynamics (barrier without as_proposal, rejection) or a particle filter",
+            )
         self.ensemble = self._setup_constraint(constraint, self.N)
         self.failed = False
         self.n_failed = 0

@@ -7,6 +7,8 @@ ESS / N < ess_threshold (DESIGN.md section 1). The CPF is not a copy of the PF: 
 
 from __future__ import annotations
 
+import inspect
+
 from cpfw import hookimpl
 from cpfw.particle import ParticleFilter
 from cpfw.protocols import PluginSpec
@@ -27,6 +29,22 @@ def constrained(model, *, mu: float = 50.0, k: float = 100.0, p: float = 8.0, **
     from cpfw import make_constraint
 
     return BootstrapPF(model, constraint=make_constraint("barrier", mu=mu, k=k, p=p), **params)
+
+
+def _preset_signature(preset, base) -> inspect.Signature:
+    """The preset's own keywords plus those of ``base`` it forwards through ``**params``, so the
+    registry and the spec validator can name a typo'd key before anything is built."""
+    own = [p for p in inspect.signature(preset).parameters.values() if p.kind != p.VAR_KEYWORD]
+    taken = {p.name for p in own} | {"self", "constraint"}
+    forwarded = [
+        p.replace(kind=p.KEYWORD_ONLY)
+        for p in inspect.signature(base).parameters.values()
+        if p.name not in taken and p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)
+    ]
+    return inspect.Signature(own + forwarded)
+
+
+constrained.__signature__ = _preset_signature(constrained, ParticleFilter.__init__)
 
 
 @hookimpl

@@ -15,7 +15,7 @@ from cpfw import hookimpl
 from cpfw.model import SDEModel, observation_times
 from cpfw.protocols import PluginSpec
 from cpfw.rng import RngLike
-from cpfw.validation import check_matrix, check_spd, check_vector
+from cpfw.validation import check_matrix, check_plugin_name, check_positive, check_spd, check_vector
 
 _DEFAULT_A = [[-0.5, 1.0], [-1.0, -0.5]]  # a damped rotation
 
@@ -65,7 +65,8 @@ class LinearGaussian(SDEModel):
         R = check_spd("R", 0.1 * np.eye(d_y) if R is None else R, d_y)
         m0 = check_vector("m0", np.zeros(d_x) if m0 is None else m0, d_x)
         P0 = check_spd("P0", np.eye(d_x) if P0 is None else P0, d_x)
-        t = observation_times(times, dt_obs, n_obs)
+        t = observation_times(times, dt_obs, n_obs, h=check_positive("h", h))
+        check_plugin_name("scheme", scheme, "schemes")
         super().__init__(times=t, h=h, H=H, R=R, d_x=d_x)
         self.A, self.B, self.m0, self.P0 = A, B, m0, P0
         self.d_x, self.d_w = d_x, B.shape[1]

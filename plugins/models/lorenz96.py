@@ -13,10 +13,19 @@ import numpy as np
 
 from cpfw import hookimpl
 from cpfw.errors import ParameterError
-from cpfw.model import SDEModel, observation_times
+from cpfw.model import SDEModel, check_window_steps, observation_times
 from cpfw.protocols import ExtraDrift, PluginSpec
 from cpfw.rng import RngLike, as_generator
-from cpfw.validation import check_int, check_nonnegative, check_positive, check_vector
+from cpfw.validation import (
+    check_int,
+    check_nonnegative,
+    check_plugin_name,
+    check_positive,
+    check_states,
+    check_std,
+    check_vector,
+    check_window,
+)
 
 from ._lorenz96_numba import (
     l96_barrier_window,
@@ -73,6 +82,11 @@ def resolve_precision(precision: str, H: np.ndarray) -> str:
     return precision
 
 
+def check_window_steps_spinup(spinup: float, h: float) -> None:
+    """The spin-up is one window [0, spinup]: refuse one needing too many steps of h."""
+    check_window_steps("spinup", np.array([0.0, spinup]), h)
+
+
 class Lorenz96(SDEModel):
     """The stochastic Lorenz-96 model; see the module docstring and DESIGN.md section 2."""
 
@@ -102,7 +116,12 @@ class Lorenz96(SDEModel):
     ):
         d_x = check_int("d_x", d_x, minimum=4)
         if observed is not None:
-            observed = np.asarray(observed)
+            try:
+                observed = np.asarray(observed)
+            except (TypeError, ValueError):  # ragged nested lists
+                raise ParameterError(
+                    "observed", "must be a 1-D list of integer state indices"
+                ) from None
             if observed.ndim != 1 or not np.issubdtype(observed.dtype, np.integer):
                 raise ParameterError("observed", "must be a 1-D list of integer state indices")
             if observed.size == 0 or observed.min() < 0 or observed.max() >= d_x:
@@ -118,15 +137,18 @@ class Lorenz96(SDEModel):
         if d_y > d_x:
             raise ParameterError("d_y", f"must be <= d_x = {d_x}, got {d_y}")
         F = float(check_vector("F", F, 1)[0])
-        sigma_x = check_nonnegative("sigma_x", sigma_x)
-        sigma_y = check_positive("sigma_y", sigma_y)
-        sigma_v = check_nonnegative("sigma_v", sigma_v)
+        sigma_x = check_std("sigma_x", sigma_x, allow_zero=True)
+        sigma_y = check_std("sigma_y", sigma_y)
+        sigma_v = check_std("sigma_v", sigma_v, allow_zero=True)
         h = check_positive("h", h)
-        t = observation_times(times, dt_obs, n_obs)
+        t = observation_times(times, dt_obs, n_obs, h=h)
         spinup = check_nonnegative("spinup", spinup)
-        prior_std = sigma_x if prior_std is None else check_nonnegative("prior_std", prior_std)
-        if not isinstance(scheme, str):
-            raise ParameterError("scheme", f"must be a scheme name, got {scheme!r}")
+        if spinup > 0:
+            check_window_steps_spinup(spinup, h)
+        prior_std = (
+            sigma_x if prior_std is None else check_std("prior_std", prior_std, allow_zero=True)
+        )
+        check_plugin_name("scheme", scheme, "schemes")
         if spinup == 0:
             if x0 is None:
                 raise ParameterError("x0", "is required when spinup = 0 (the initial state)")
@@ -244,6 +266,8 @@ class Lorenz96EulerMaruyama:
         noise: bool = True,
     ) -> np.ndarray:
         m = self.model
+        x = check_states("x", x, m.d_x)
+        t0, t1 = check_window(t0, t1)
         if extra_drift is not None:
             from cpfw_plugins.schemes.euler_maruyama import EulerMaruyama
 
@@ -285,6 +309,8 @@ class Lorenz96EulerMaruyama:
         if precision not in PRECISIONS:
             raise ParameterError("precision", f"must be one of {PRECISIONS}, got {precision!r}")
         m = self.model
+        x = check_states("x", x, m.d_x)
+        t0, t1 = check_window(t0, t1)
         J = m.n_steps(t0, t1)
         out = np.array(x, dtype=np.float64, order="C", copy=True)
         kind, ops = self._barrier_operator(H, precision)

@@ -14,6 +14,7 @@ import numpy as np
 from cpfw import hookimpl
 from cpfw.errors import ParameterError
 from cpfw.protocols import ExtraDrift, Model, PluginSpec
+from cpfw.validation import check_states, check_window
 
 
 def apply_diffusion(model: Model, s, z: np.ndarray) -> np.ndarray:
@@ -46,6 +47,8 @@ class EulerMaruyama:
         noise: bool = True,
     ) -> np.ndarray:
         m = self.model
+        x = check_states("x", x, m.d_x)
+        t0, t1 = check_window(t0, t1)
         J = m.n_steps(t0, t1)
         dt = (t1 - t0) / J
         sq = np.sqrt(dt)

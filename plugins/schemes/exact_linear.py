@@ -10,6 +10,7 @@ import numpy as np
 from cpfw import hookimpl
 from cpfw.errors import ParameterError
 from cpfw.protocols import ExtraDrift, Model, PluginSpec
+from cpfw.validation import check_states, check_window
 
 
 class ExactLinear:
@@ -39,7 +40,10 @@ class ExactLinear:
             raise ParameterError(
                 "extra_drift", "the exact linear transition cannot add a drift; use euler_maruyama"
             )
-        F, Q = self.model.transition(t0, t1)
+        m = self.model
+        x = check_states("x", x, m.d_x)
+        t0, t1 = check_window(t0, t1)
+        F, Q = m.transition(t0, t1)
         out = x @ F.T
         if noise:
             key = (F.tobytes(), Q.tobytes())

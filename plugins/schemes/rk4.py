@@ -22,6 +22,7 @@ import numpy as np
 from cpfw import hookimpl
 from cpfw.errors import ParameterError
 from cpfw.protocols import ExtraDrift, Model, PluginSpec
+from cpfw.validation import check_states, check_window
 
 from .euler_maruyama import apply_diffusion
 
@@ -72,6 +73,8 @@ class RK4:
     ) -> np.ndarray:
         """Advance ``x`` (N, d_x) from t0 to t1 in J equal steps; returns a new (N, d_x) array."""
         m = self.model
+        x = check_states("x", x, m.d_x)
+        t0, t1 = check_window(t0, t1)
         J = m.n_steps(t0, t1)
         h = (t1 - t0) / J
         out = np.array(x, dtype=np.float64, order="C", copy=True)

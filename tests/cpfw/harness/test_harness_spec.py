@@ -130,3 +130,107 @@ def test_dict_spec_errors_name_the_key():
 def test_invalid_toml_is_a_spec_error(tmp_path):
     with pytest.raises(SpecError, match="not valid TOML"):
         Spec.from_toml(write(tmp_path, "seed = = 3\n"))
+
+
+# -- refused before the first cell (the spec validator knows without running a filter) ----------
+@pytest.mark.parametrize(
+    "old,new,key,needle",
+    [
+        # an ensemble Kalman filter has no weights: no likelihood truncation, no proposal weights
+        (
+            'filter = "bootstrap"\nN = 20',
+            'filter = "enkf"\nN = 20\nconstraint = "truncate_likelihood"',
+            "filters.pf.constraint",
+            "truncate_likelihood",
+        ),
+        (
+            'filter = "bootstrap"\nN = 20',
+            'filter = "etkf"\nN = 20\nconstraint = "barrier"\n'
+            "constraint_params = {as_proposal = true}",
+            "filters.pf.constraint",
+            'constraint = "barrier"',
+        ),
+        # unknown keys on a preset that forwards **params
+        (
+            'filter = "bootstrap"\nN = 20',
+            'filter = "constrained"\nN = 20\nmuu = 3',
+            "filters.pf.muu",
+            "muu",
+        ),
+        # sweeps with the same value twice (8 and 8.0 are one value)
+        ("d_x = [8, 12]", "d_x = [8, 8.0]", "model.d_x", "d_x ="),
+        ("N = [20, 30]", "N = [20, 20]", "filters.cpf.N", "N = [20, 20]"),
+        # unknown scheme and resampler names, also inside a sweep
+        ("n_obs = 5", 'n_obs = 5\nscheme = "eulr"', "model.scheme", "eulr"),
+        ("n_obs = 5", 'n_obs = 5\nscheme = ["rk4", "nope"]', "model.scheme", "nope"),
+        ("N = 20", 'N = 20\nresampler = "sytematic"', "filters.pf.resampler", "sytematic"),
+        ("N = 20", 'N = 20\nkernel = "rk5"', "filters.pf.kernel", "rk5"),
+        # particle_times beyond n_obs
+        (
+            "n_runs = 2",
+            'n_runs = 2\n[output]\nkeep = "particles"\nparticle_times = [2, 9]',
+            "output.particle_times",
+            "particle_times",
+        ),
+        # values that overflow where they are squared or integrated
+        ("n_obs = 5", "n_obs = 5\nsigma_y = 1e200", "model.sigma_y", "sigma_y"),
+        ("n_obs = 5", "n_obs = 5\nsigma_y = 1e-300", "model.sigma_y", "sigma_y"),
+        ("n_obs = 5", "n_obs = 5\ndt_obs = 1e300", "model.dt_obs", "dt_obs"),
+        # an unknown plugins module
+        ("seed = 3", 'seed = 3\nplugins = ["no_such_module_xyz"]', "plugins", "plugins"),
+    ],
+)
+def test_refused_before_the_first_cell(tmp_path, old, new, key, needle):
+    assert old in GOOD
+    text = GOOD.replace(old, new, 1)
+    err = error_of(tmp_path, text)
+    assert err.parameter == key, str(err)
+    assert f"line {line_of(text, needle)}" in str(err), str(err)
+    assert "spec.toml" in str(err)
+
+
+def test_refused_specs_write_nothing(tmp_path):
+    text = GOOD.replace("N = [20, 30]", "N = [20, 20.0]", 1)
+    out = tmp_path / "out"
+    with pytest.raises(SpecError):
+        compare(write(tmp_path, text), out=out, executor="serial", quiet=True)
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_distinct_sweep_values_of_different_types_are_kept():
+    # a bool is not the number 1, and 8 and 9 differ: no false duplicate
+    spec = Spec(
+        model={"name": "lorenz96", "d_x": [8, 9], "n_obs": 3},
+        filters={"pf": {"filter": "bootstrap", "N": 10}},
+    )
+    assert spec.sweeps["d_x"].values == (8, 9)
+    Spec(
+        model={"name": "lorenz96", "d_x": 8, "n_obs": 3},
+        filters={"pf": {"filter": "bootstrap", "N": 10, "rot": [True, 1]}},
+    )
+
+
+@pytest.mark.parametrize(
+    "make,needle",
+    [
+        (lambda p: p, "no such file"),
+        (lambda p: (p.mkdir(), p)[1], "is a directory"),
+        (lambda p: (p.write_bytes(b'title = "\xff"\n'), p)[1], "not UTF-8"),
+    ],
+)
+def test_unreadable_spec_files_are_spec_errors(tmp_path, make, needle):
+    path = make(tmp_path / "s.toml")
+    with pytest.raises(SpecError, match=needle) as info:
+        Spec.from_toml(path)
+    assert info.value.parameter == "spec" and str(path) in str(info.value)
+
+
+def test_unreadable_spec_permission_is_a_spec_error(tmp_path, monkeypatch):
+    path = write(tmp_path, GOOD)
+
+    def denied(self):
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(type(path), "read_bytes", denied)
+    with pytest.raises(SpecError, match="permission denied"):
+        Spec.from_toml(path)
