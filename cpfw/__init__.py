@@ -25,6 +25,7 @@ from .errors import (
     PluginError,
     PluginLoadWarning,
     StorageError,
+    UnknownNameError,
     UnknownPluginError,
 )
 from .hookspecs import hookimpl, hookspec
@@ -63,6 +64,7 @@ __all__ = [
     "Propagation",
     "Resampler",
     "StorageError",
+    "UnknownNameError",
     "UnknownPluginError",
     "Window",
     "compare",

@@ -22,6 +22,8 @@ class ParameterError(CpfwError, ValueError):
 
     def __init__(self, parameter: str, message: str):
         self.parameter = parameter
+        # one line, whatever the message quotes (an array's repr spans lines)
+        message = " ".join(ln.strip() for ln in str(message).splitlines() if ln.strip())
         super().__init__(f"{parameter}: {message}")
 
 
@@ -38,6 +40,17 @@ class UnknownPluginError(PluginError, LookupError):
 
 class DuplicatePluginError(PluginError):
     """Two providers register a plugin of the same kind under the same name."""
+
+
+class UnknownNameError(ParameterError, UnknownPluginError):
+    """A parameter names a plugin that is not registered (``scheme="eulr"``, ``resampler="x"``).
+
+    Both a :class:`ParameterError` (``parameter`` is the argument) and an
+    :class:`UnknownPluginError`; the message lists the registered names.
+    """
+
+    def __str__(self) -> str:
+        return str(self.args[0])
 
 
 class PluginLoadWarning(UserWarning):

@@ -16,7 +16,13 @@ from typing import Any
 
 import pluggy
 
-from .errors import DuplicatePluginError, ParameterError, PluginLoadWarning, UnknownPluginError
+from .errors import (
+    DuplicatePluginError,
+    ParameterError,
+    PluginLoadWarning,
+    UnknownNameError,
+    UnknownPluginError,
+)
 from .hookspecs import KINDS, PROJECT, CpfwSpecs
 from .protocols import PluginSpec
 
@@ -137,7 +143,7 @@ class Registry:
         entries = self.catalogue()[kind]
         if name not in entries:
             known = ", ".join(sorted(entries)) or "(none)"
-            raise UnknownPluginError(f"unknown {kind[:-1]} {name!r}; registered: {known}")
+            raise UnknownNameError("name", f"unknown {kind[:-1]} {name!r}; registered: {known}")
         return entries[name]
 
     def make(self, kind: str, name: str, *args: Any, **params: Any) -> Any:

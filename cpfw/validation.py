@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .errors import ParameterError
+from .errors import ParameterError, UnknownNameError
 
 __all__ = [
     "as_float_array",
@@ -42,6 +42,19 @@ def _type_name(value) -> str:
     return type(value).__name__
 
 
+def short_repr(value, limit: int = 60) -> str:
+    """A one-line repr of ``value``, cut to ``limit`` characters (arrays by shape and dtype)."""
+    if isinstance(value, np.ndarray) and value.size > 4:
+        return f"<array of shape {value.shape}, dtype {value.dtype}>"
+    text = " ".join(repr(value).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+#: Integers must fit an int64; floats given for integers must be exact (|v| <= 2**53).
+_INT64_MAX = 2**63 - 1
+_EXACT_FLOAT_INT = 2**53
+
+
 def check_float(name: str, value: float, *, finite: bool = True) -> float:
     """Return ``value`` as a Python float: a real number, not a bool, a string or None.
 
@@ -50,15 +63,17 @@ def check_float(name: str, value: float, *, finite: bool = True) -> float:
     if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf":
         value = value.item()
     if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.number):
-        raise ParameterError(name, f"expected a real number, got {_type_name(value)} {value!r}")
+        raise ParameterError(
+            name, f"expected a real number, got {_type_name(value)} {short_repr(value)}"
+        )
     if isinstance(value, complex | np.complexfloating):
         raise ParameterError(name, f"expected a real number, got the complex {value!r}")
     try:
         v = float(value)
     except OverflowError:  # an int too large for a float
-        raise ParameterError(name, f"is too large for a float64, got {value!r}") from None
+        raise ParameterError(name, f"is too large for a float64, got {short_repr(value)}") from None
     if np.isnan(v) or (finite and not np.isfinite(v)):
-        raise ParameterError(name, f"must be a finite number, got {value!r}")
+        raise ParameterError(name, f"must be a finite number, got {short_repr(value)}")
     return v
 
 
@@ -66,7 +81,7 @@ def check_positive(name: str, value: float) -> float:
     """Return ``float(value)`` if it is a finite real number > 0."""
     v = check_float(name, value)
     if v <= 0:
-        raise ParameterError(name, f"must be a finite number > 0, got {value!r}")
+        raise ParameterError(name, f"must be a finite number > 0, got {short_repr(value)}")
     return v
 
 
@@ -74,7 +89,7 @@ def check_nonnegative(name: str, value: float) -> float:
     """Return ``float(value)`` if it is a finite real number >= 0."""
     v = check_float(name, value)
     if v < 0:
-        raise ParameterError(name, f"must be a finite number >= 0, got {value!r}")
+        raise ParameterError(name, f"must be a finite number >= 0, got {short_repr(value)}")
     return v
 
 
@@ -91,7 +106,7 @@ def check_std(name: str, value: float, *, allow_zero: bool = False) -> float:
         raise ParameterError(
             name,
             f"must lie in [{STD_MIN:.3g}, {STD_MAX:.3g}] (its square, a variance, must be a "
-            f"normal float64), got {value!r}",
+            f"normal float64), got {short_repr(value)}",
         )
     return v
 
@@ -102,21 +117,29 @@ def check_unit_interval(name: str, value: float, *, open_left: bool = True) -> f
     try:
         v = check_float(name, value)
     except ParameterError:
-        raise ParameterError(name, f"expected a number in {rng}, got {value!r}") from None
+        raise ParameterError(name, f"expected a number in {rng}, got {short_repr(value)}") from None
     lo_ok = v > 0 if open_left else v >= 0
     if not (lo_ok and v <= 1):
-        raise ParameterError(name, f"must lie in {rng}, got {value!r}")
+        raise ParameterError(name, f"must lie in {rng}, got {short_repr(value)}")
     return v
 
 
 def check_int(name: str, value: int, *, minimum: int | None = None) -> int:
     """Return ``int(value)`` if it is an integer (not a bool; 8.0 is 8) and >= ``minimum``."""
     if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
-        if isinstance(value, float | np.floating) and float(value).is_integer():
+        if (
+            isinstance(value, float | np.floating)
+            and float(value).is_integer()
+            and abs(value) <= _EXACT_FLOAT_INT
+        ):
             value = int(value)
         else:
-            raise ParameterError(name, f"expected an integer, got {_type_name(value)} {value!r}")
+            raise ParameterError(
+                name, f"expected an integer, got {_type_name(value)} {short_repr(value)}"
+            )
     v = int(value)
+    if abs(v) > _INT64_MAX:
+        raise ParameterError(name, f"is too large for an int64, got {v}")
     if minimum is not None and v < minimum:
         raise ParameterError(name, f"must be an integer >= {minimum}, got {v}")
     return v
@@ -125,14 +148,16 @@ def check_int(name: str, value: int, *, minimum: int | None = None) -> int:
 def check_bool(name: str, value: bool) -> bool:
     """Return ``value`` if it is True or False."""
     if not isinstance(value, bool | np.bool_):
-        raise ParameterError(name, f"must be True or False, got {value!r}")
+        raise ParameterError(name, f"must be True or False, got {short_repr(value)}")
     return bool(value)
 
 
 def check_choice(name: str, value: str, choices: Sequence[str]) -> str:
     """Return ``value`` if it is one of ``choices``."""
     if not isinstance(value, str) or value not in choices:
-        raise ParameterError(name, f"must be one of {', '.join(map(repr, choices))}; got {value!r}")
+        raise ParameterError(
+            name, f"must be one of {', '.join(map(repr, choices))}; got {short_repr(value)}"
+        )
     return value
 
 
@@ -143,7 +168,7 @@ def as_float_array(name: str, value, *, finite: bool = True) -> np.ndarray:
     observations). Raises ParameterError naming ``name`` otherwise.
     """
     if value is None or isinstance(value, str | bytes):
-        raise ParameterError(name, f"expected an array of real numbers, got {value!r}")
+        raise ParameterError(name, f"expected an array of real numbers, got {short_repr(value)}")
     try:
         raw = np.asarray(value)
     except (ValueError, TypeError):  # ragged nested lists
@@ -249,7 +274,7 @@ def check_model(name: str, model) -> object:
         hint = " (build one with cpfw.make_model(name, ...))" if isinstance(model, str) else ""
         raise ParameterError(
             name,
-            f"expected a model (cpfw.make_model), got {_type_name(model)} {model!r:.60}{hint}; "
+            f"expected a model (cpfw.make_model), got {_type_name(model)} {short_repr(model)}{hint}; "
             f"it lacks {', '.join(missing)}",
         )
     return model
@@ -287,5 +312,7 @@ def check_plugin_name(name: str, value, kind: str) -> str:
     entries = get_registry().catalogue().get(kind, {})
     if not isinstance(value, str) or value not in entries:
         known = ", ".join(sorted(entries)) or "(none)"
-        raise ParameterError(name, f"unknown {kind[:-1]} {value!r}; registered: {known}")
+        raise UnknownNameError(
+            name, f"unknown {kind[:-1]} {short_repr(value)}; registered: {known}"
+        )
     return value

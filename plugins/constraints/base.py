@@ -57,12 +57,15 @@ class ConstraintBase:
         self.prior_side = None if prior_side is None else check_positive("prior_side", prior_side)
         if prior_box is not None and not isinstance(prior_box, Box):
             try:
+                if isinstance(prior_box, str | bytes):
+                    raise TypeError
                 lower, upper = prior_box
-            except (TypeError, ValueError):
+                prior_box = Box(lower, upper)
+            except (TypeError, ValueError) as exc:  # ParameterError of Box names lower/upper
+                why = f" ({exc})" if isinstance(exc, ParameterError) else ""
                 raise ParameterError(
-                    "prior_box", "expected a Box or a pair (lower, upper) of (d_x,) arrays"
+                    "prior_box", f"expected a Box or a pair (lower, upper) of (d_x,) arrays{why}"
                 ) from None
-            prior_box = Box(lower, upper)
         self.prior_box = prior_box
         if region is not None and not isinstance(region, ConstraintSet):
             raise ParameterError("region", f"expected None or a ConstraintSet, got {region!r}")

@@ -120,11 +120,14 @@ class Box(ConstraintSet):
         m = check_vector("mean", mean, self.d_x)
         s = check_vector("std", std, self.d_x)
         out = np.empty((n, self.d_x))
-        live = s > 0
-        if np.any(~live):
-            if np.any((m[~live] < self.lower[~live]) | (m[~live] > self.upper[~live])):
+        flat = (s > 0) & (self.lower == self.upper)  # a zero-width side (e.g. a tiny prior_side)
+        out[:, flat] = self.lower[flat]  # the limit of the truncated normal: that point
+        live = (s > 0) & ~flat
+        if np.any((s <= 0) & ~flat):
+            pt = (s <= 0) & ~flat
+            if np.any((m[pt] < self.lower[pt]) | (m[pt] > self.upper[pt])):
                 raise ParameterError("prior_box", "a zero-variance prior coordinate lies outside")
-            out[:, ~live] = m[~live]
+            out[:, pt] = m[pt]
         if np.any(live):
             ml, sl = m[live], s[live]
             a = (self.lower[live] - ml) / sl

@@ -20,7 +20,7 @@ from cpfw.errors import ParameterError
 from cpfw.filtering import FilterBase, resolve_constraint
 from cpfw.protocols import Constraint, Kernel, Model
 from cpfw.rng import RngLike
-from cpfw.validation import check_int
+from cpfw.validation import check_float, check_int
 
 from ._enkf_analysis import ObsNoise
 
@@ -29,11 +29,8 @@ __all__ = ["EnsembleFilter", "check_infl", "check_rot", "random_rotation"]
 
 def check_infl(infl: float) -> float:
     """``infl`` as a float if it is a finite number >= 1."""
-    try:
-        v = float(infl)
-    except (TypeError, ValueError):
-        raise ParameterError("infl", f"expected a number >= 1, got {infl!r}") from None
-    if not np.isfinite(v) or v < 1.0:
+    v = check_float("infl", infl)
+    if v < 1.0:
         raise ParameterError(
             "infl", f"must be a finite number >= 1 (1 = no inflation), got {infl!r}"
         )

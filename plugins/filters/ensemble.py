@@ -21,6 +21,7 @@ from cpfw import hookimpl
 from cpfw.errors import ParameterError
 from cpfw.protocols import Constraint, Kernel, Model, PluginSpec
 from cpfw.rng import RngLike
+from cpfw.validation import check_float
 
 from ._enkf_analysis import ObsNoise, enkf_analysis, etkf_analysis, letkf_analysis
 from ._ensemble_base import EnsembleFilter
@@ -49,13 +50,8 @@ class ETKF(EnsembleFilter):
 
 def check_loc_radius(loc_radius: float) -> float:
     """``loc_radius`` as a float if it is > 0 (``inf`` allowed: no localisation)."""
-    try:
-        v = float(loc_radius)
-    except (TypeError, ValueError):
-        raise ParameterError(
-            "loc_radius", f"expected a number > 0 (grid points) or inf, got {loc_radius!r}"
-        ) from None
-    if np.isnan(v) or v <= 0:
+    v = check_float("loc_radius", loc_radius, finite=False)
+    if v <= 0:
         raise ParameterError(
             "loc_radius", f"must be a number > 0 (grid points) or inf, got {loc_radius!r}"
         )
