@@ -9,6 +9,7 @@ tiny model or filter (d_x = 8, n_obs = 3), derandomised so CI sees the same case
 from __future__ import annotations
 
 import inspect
+import os
 import warnings
 
 import numpy as np
@@ -18,6 +19,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import cpfw
+import cpfw.cli
 from cpfw.errors import CpfwError, NumericalError, ParameterError, PluginError
 from cpfw.registry import accepted_parameters, get_registry
 
@@ -26,7 +28,11 @@ PROP = dict(
     deadline=None,
     derandomize=True,
     database=None,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
+    suppress_health_check=[
+        HealthCheck.too_slow,
+        HealthCheck.filter_too_much,
+        HealthCheck.function_scoped_fixture,
+    ],
 )
 
 L96 = dict(d_x=8, n_obs=3, spinup=0.2)
@@ -302,3 +308,78 @@ def test_rng_arguments(model, rng):
 
 def test_numerical_error_is_a_cpfw_error():
     assert issubclass(NumericalError, CpfwError)
+
+
+# -- the command line, in process --------------------------------------------------------------------
+ARG_TOKENS = st.one_of(
+    st.sampled_from(
+        [
+            "--out",
+            "--model",
+            "--param",
+            "--seed",
+            "--executor",
+            "--workers",
+            "--scheduler",
+            "--quiet",
+            "--retry-failed",
+            "--version",
+            "-x",
+            "--",
+            "lorenz96",
+            "linear_gaussian",
+            "nope",
+            "serial",
+            "dask",
+            "processes",
+            "-1",
+            "0",
+            "3",
+            "1e300",
+            "d_x=8",
+            "d_x=abc",
+            "d_x=",
+            "=3",
+            "n_obs=2",
+            "sigma_y=1e200",
+            "sigma_y=1e-300",
+            "dt_obs=1e300",
+            "observed=[[1],[2,3]]",
+            'F="x"',
+            'scheme="eulr"',
+            "spinup=0.1",
+            "x.nc",
+            "nofolder/x.nc",
+            ".",
+            "missing.toml",
+        ]
+    ),
+    st.text(max_size=6),
+)
+COMMANDS = st.sampled_from(["simulate", "run", "plot", "plugins", "frobnicate", ""])
+
+
+@settings(max_examples=60, **PROP)
+@given(command=COMMANDS, rest=st.lists(ARG_TOKENS, max_size=7))
+def test_cli_argv_one_line_and_status(capsys, tmp_path, command, rest):
+    argv = ([command] if command else []) + rest
+    if command == "simulate":  # keep a valid simulation small
+        argv += ["--param", "d_x=8", "--param", "n_obs=2", "--param", "spinup=0.1"]
+    cwd = os.getcwd()
+    os.chdir(tmp_path)  # any file a valid command writes stays in the test's directory
+    try:
+        status = cpfw.cli.main(argv)
+    except SystemExit as exc:  # argparse's own --help / --version exit
+        status = exc.code
+        assert status == 0
+        capsys.readouterr()
+        return
+    finally:
+        os.chdir(cwd)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status in (0, 1, 2), status
+    if status:
+        assert len(err) == 1, (argv, err)
+        assert err[0].startswith("cpfw: ") and "Traceback" not in err[0]
+        if "--param" in argv and any(t in argv for t in ("d_x=abc", "sigma_y=1e200")):
+            assert status == 2  # a bad parameter is never a runtime fault
