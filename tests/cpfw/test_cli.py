@@ -301,3 +301,26 @@ def test_unreachable_dask_scheduler_is_one_line_exit_1(tmp_path):
     err = res.stderr.strip().splitlines()
     assert len(err) == 1 and "Traceback" not in res.stderr, res.stderr
     assert "127.0.0.1:9" in err[0]
+
+
+def test_run_on_a_full_disk_is_one_line_exit_1(tmp_path, capsys, monkeypatch):
+    import cpfw.harness
+
+    def full(path, ds):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+
+    monkeypatch.setattr(cpfw.harness, "write_atomic", full)
+    assert main(run_args(write(tmp_path, SPEC), tmp_path / "out")) == 1
+    line = one_line(capsys)
+    assert "no space left on device" in line and str(tmp_path / "out") in line
+
+
+def test_ctrl_c_during_a_run_exits_130(tmp_path, capsys, monkeypatch):
+    import cpfw.harness
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cpfw.harness, "run_cells", interrupted)
+    assert main(run_args(write(tmp_path, SPEC), tmp_path / "out")) == 130
+    assert "interrupted" in one_line(capsys)
