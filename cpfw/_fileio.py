@@ -15,7 +15,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from .errors import StorageError
+from .errors import ParameterError, StorageError
 
 __all__ = ["storage_error", "write_atomic", "ensure_dir"]
 
@@ -57,11 +57,19 @@ def _disk_full(folder: Path, margin: int = 1 << 20) -> bool:
 
 
 def ensure_dir(path: str | Path, note: str = "") -> Path:
-    """Create the folder ``path`` (and its parents); a file in the way or an OS error is a
-    :class:`StorageError` naming the path."""
+    """Create the output folder ``path`` (and its parents).
+
+    A file in the way (``path`` itself or one of its parents) is a usage error,
+    :class:`ParameterError` on ``out``; an OS error is a :class:`StorageError` naming the path.
+    """
     path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise StorageError(f"{path} exists and is not a folder (choose another output folder)")
+    for p in (path, *path.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise ParameterError(
+                    "out", f"{p} exists and is not a folder (choose another output folder)"
+                )
+            break
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

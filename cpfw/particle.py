@@ -40,7 +40,7 @@ from .numerics import check_ancestors, log_normalise, nonfinite_rows, unresolved
 from .protocols import Constraint, Kernel, Model, Resampler
 from .registry import get_registry
 from .rng import RngLike
-from .validation import check_int, check_unit_interval
+from .validation import check_int, check_plugin_name, check_unit_interval
 
 __all__ = [
     "ParticleFilter",
@@ -69,6 +69,7 @@ def weighted_cov(x: np.ndarray, w: np.ndarray) -> np.ndarray:
 def resolve_resampler(resampler: str | Resampler) -> Resampler:
     """A resampler plugin by name, or a callable ``(weights, rng) -> ancestors`` as given."""
     if isinstance(resampler, str):
+        check_plugin_name("resampler", resampler, "resamplers")
         return get_registry().make("resamplers", resampler)
     if not callable(resampler):
         raise ParameterError(

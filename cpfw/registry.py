@@ -8,6 +8,7 @@ fails to import is a :class:`~cpfw.errors.PluginLoadWarning` and everything else
 from __future__ import annotations
 
 import inspect
+import re
 import warnings
 from dataclasses import dataclass
 from importlib import metadata
@@ -15,13 +16,20 @@ from typing import Any
 
 import pluggy
 
-from .errors import DuplicatePluginError, ParameterError, PluginLoadWarning, UnknownPluginError
+from .errors import (
+    DuplicatePluginError,
+    ParameterError,
+    PluginLoadWarning,
+    UnknownNameError,
+    UnknownPluginError,
+)
 from .hookspecs import KINDS, PROJECT, CpfwSpecs
 from .protocols import PluginSpec
 
 __all__ = ["Registry", "RegisteredPlugin", "get_registry", "register", "unregister", "plugins"]
 
 ENTRY_POINT_GROUP = "cpfw"
+_UNEXPECTED_KEYWORD = re.compile(r"unexpected keyword argument '(\w+)'")
 
 
 @dataclass(frozen=True)
@@ -138,14 +146,24 @@ class Registry:
         entries = self.catalogue()[kind]
         if name not in entries:
             known = ", ".join(sorted(entries)) or "(none)"
-            raise UnknownPluginError(f"unknown {kind[:-1]} {name!r}; registered: {known}")
+            raise UnknownNameError("name", f"unknown {kind[:-1]} {name!r}; registered: {known}")
         return entries[name]
 
     def make(self, kind: str, name: str, *args: Any, **params: Any) -> Any:
         """Build the plugin ``name`` of ``kind`` through its factory, checking parameter names first."""
         plugin = self.get(kind, name)
         _check_params(plugin, params)
-        return plugin.factory(*args, **params)
+        if accepted_parameters(plugin.factory) is not None:
+            return plugin.factory(*args, **params)
+        try:  # a factory taking **params forwards them: name a key nobody accepted
+            return plugin.factory(*args, **params)
+        except TypeError as exc:
+            m = _UNEXPECTED_KEYWORD.search(str(exc))
+            if m is None or m.group(1) not in params:
+                raise
+            raise ParameterError(
+                m.group(1), f"not a parameter of {plugin.kind[:-1]} {plugin.name!r} ({exc})"
+            ) from None
 
 
 def accepted_parameters(factory: Any) -> list[str] | None:

@@ -12,6 +12,7 @@ from .kernels import resolve_kernel
 from .protocols import Kernel, Model
 from .results import cf_attrs
 from .rng import RngLike, as_generator
+from .validation import check_model
 
 __all__ = ["simulate", "time_coords"]
 
@@ -41,6 +42,7 @@ def simulate(model: Model, rng: RngLike, kernel: str | Kernel | None = None) -> 
         ``h``): the message names the model, its parameters and the first time t_n at which it
         happened. No NaN data are ever returned (docs/architecture.md#failures).
     """
+    check_model("model", model)
     gen = as_generator(rng)
     k = resolve_kernel(model, kernel)
     t = model.times

@@ -144,6 +144,19 @@ def _nonfinite_reason(out: xr.Dataset, nmse: float) -> str:
     return f"non-finite estimates: {where}; {n_failed} steps marked failed by the filter"
 
 
+def _takes_step_callback(filt: Any) -> bool:
+    """Whether ``filt.batch_filter`` accepts ``step_callback=`` (FilterBase does; a plugin may not)."""
+    import inspect
+
+    try:
+        params = inspect.signature(filt.batch_filter).parameters
+    except (TypeError, ValueError):
+        return False
+    return "step_callback" in params or any(
+        p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()
+    )
+
+
 def run_cell(spec_json: str, key: CellKey) -> xr.Dataset:
     """Compute one cell; never raises for an error of the filter (it is recorded instead).
 
@@ -171,7 +184,10 @@ def run_cell(spec_json: str, key: CellKey) -> xr.Dataset:
         t0 = time.perf_counter()
         filt = make_filter_for(spec, key, model)
         kp = spec.output.get("particle_times") if keep == "particles" else None
-        out = filt.batch_filter(data["y"], keep_particles=kp or None, step_callback=collector)
+        if _takes_step_callback(filt):
+            out = filt.batch_filter(data["y"], keep_particles=kp or None, step_callback=collector)
+        else:  # a third-party filter without the hook: no calibration scores (NaN), no error
+            out = filt.batch_filter(data["y"], keep_particles=kp or None)
         runtime = time.perf_counter() - t0 - collector.seconds
         ds = xr.Dataset(coords={"time": times})
         ds["nmse"] = nmse(out["mean"], data["truth"])

@@ -6,7 +6,9 @@
     cpfw reproduce erdogan2026 [--quick] [--out DIR] [--executor ...] [--quiet]
 
 ``run`` and ``reproduce`` exit with status 1 when some cells failed (their tracebacks are in the
-cell files and in the ``error`` variable of results.nc), 0 otherwise.
+cell files and in the ``error`` variable of results.nc), 0 otherwise; the other statuses are those
+of every command (:data:`cpfw.cli.EXIT_STATUS_HELP`): 2 for a bad spec or usage, 1 for a runtime
+fault, 130 for Ctrl-C, each with one line on stderr.
 """
 
 from __future__ import annotations
@@ -62,14 +64,16 @@ def _exec_kwargs(args) -> dict:
     )
 
 
-def _report(out, summary) -> int:
+def _report(out, summary, first: list[str] | None = None) -> int:
+    """The summary line on stdout; with failed cells one line on stderr (the first failure) and 1."""
     print(
         f"{out}: {summary['total']} cells ({summary['computed']} computed, "
         f"{summary['skipped']} skipped, {summary['failed']} failed)"
     )
     if summary["failed"]:
+        where = f" (first: {first[0].strip()})" if first else ""
         print(
-            f"cpfw: {summary['failed']} cells failed; tracebacks in the cell files and in "
+            f"cpfw: {summary['failed']} cells failed{where}; tracebacks in the cell files and in "
             f"the 'error' variable of {out}/results.nc",
             file=sys.stderr,
         )
@@ -79,12 +83,14 @@ def _report(out, summary) -> int:
 
 def _failed_lines(ds, limit=5) -> list[str]:
     lines = []
-    err = ds["error"].stack(cell=ds["error"].dims)
+    dims = ds["error"].dims
+    err = ds["error"].stack(cell=dims)
     for c in err["cell"].values:
         text = str(err.sel(cell=c).values)
         if text:
             last = text.strip().splitlines()[-1] if text.strip() else ""
-            lines.append(f"  {c}: {last}")
+            where = ", ".join(f"{d}={v}" for d, v in zip(dims, c, strict=True))
+            lines.append(f"  {where}: {last}")
         if len(lines) >= limit:
             break
     return lines
@@ -94,9 +100,7 @@ def _cmd_run(args) -> int:
     from . import compare, last_summary
 
     ds = compare(args.spec, out=args.out, **_exec_kwargs(args))
-    for line in _failed_lines(ds) if last_summary["failed"] else []:
-        print(line, file=sys.stderr)
-    return _report(args.out, last_summary)
+    return _report(args.out, last_summary, _failed_lines(ds, limit=1))
 
 
 def _cmd_plot(args) -> int:
@@ -140,6 +144,7 @@ def _cmd_reproduce(args) -> int:
 
 
 def _add_commands(sub) -> None:
+    from ..cli import EXIT_STATUS_HELP
     from .reproduce import EXPERIMENTS
 
     r = sub.add_parser(
@@ -152,6 +157,8 @@ def _add_commands(sub) -> None:
             "modules that are imported (in this process and in every worker), so run only "
             "specs whose source you trust."
         ),
+        epilog=EXIT_STATUS_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     r.add_argument("spec", help="the experiment spec, a TOML file (trusted like code: see above)")
     r.add_argument(
@@ -166,7 +173,12 @@ def _add_commands(sub) -> None:
         help="an experiment directory (cpfw run) or a directory of them (cpfw reproduce)",
     )
     p.set_defaults(func=_cmd_plot)
-    q = sub.add_parser("reproduce", help="run a published experiment and draw its figures")
+    q = sub.add_parser(
+        "reproduce",
+        help="run a published experiment and draw its figures",
+        epilog=EXIT_STATUS_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     q.add_argument("experiment", choices=sorted(EXPERIMENTS), help="which experiment")
     q.add_argument("--quick", action="store_true", help="a small version (about a minute)")
     q.add_argument("--out", default=None, help="output directory (default: ./<experiment>[-quick])")

@@ -30,9 +30,12 @@ def warm_up(spec: Any, key: Any, model: Any, data: Any) -> float:
         return 0.0
     t0 = time.perf_counter()
     y = data["y"].sel(time=model.times[1:3], method="nearest", tolerance=1e-9).values
-    filt = make_filter_for(spec, key, model)
-    for z in y:
-        filt.predict(z)
-        filt.update(z)
+    try:
+        filt = make_filter_for(spec, key, model)
+        for z in y:
+            filt.predict(z)
+            filt.update(z)
+    except Exception:  # noqa: BLE001 - the timed run itself reports any fault of the filter
+        pass
     _WARM.add(tag)
     return time.perf_counter() - t0

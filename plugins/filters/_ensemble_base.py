@@ -32,12 +32,12 @@ from typing import Any
 import numpy as np
 
 from cpfw.errors import ParameterError
-from cpfw.filtering import FilterBase
+from cpfw.filtering import FilterBase, resolve_constraint
 from cpfw.numerics import nonfinite_rows, unresolved
 from cpfw.obs_models import gaussian_R
 from cpfw.protocols import Constraint, Kernel, Model
 from cpfw.rng import RngLike
-from cpfw.validation import check_int
+from cpfw.validation import check_float, check_int
 
 from ._enkf_analysis import ObsNoise
 
@@ -46,11 +46,8 @@ __all__ = ["EnsembleFilter", "check_infl", "check_rot", "random_rotation"]
 
 def check_infl(infl: float) -> float:
     """``infl`` as a float if it is a finite number >= 1."""
-    try:
-        v = float(infl)
-    except (TypeError, ValueError):
-        raise ParameterError("infl", f"expected a number >= 1, got {infl!r}") from None
-    if not np.isfinite(v) or v < 1.0:
+    v = check_float("infl", infl)
+    if v < 1.0:
         raise ParameterError(
             "infl", f"must be a finite number >= 1 (1 = no inflation), got {infl!r}"
         )
@@ -137,6 +134,14 @@ class EnsembleFilter(FilterBase):
         # a non-Gaussian observation density: its Gaussian moment match (warned; in config())
         self._R_gauss = gaussian_R(model, f"{self.name}")
         super().__init__(model, rng=rng, kernel=kernel)
+        constraint = resolve_constraint(constraint)
+        if getattr(constraint, "needs_weights", False):
+            raise ParameterError(
+                "constraint",
+                f"{constraint.name!r} changes the particle weights (a proposal or a likelihood "
+                f"mask); an ensemble Kalman filter has no weights: use a constraint on the "
+                f"dynamics (barrier without as_proposal, rejection) or a particle filter",
+            )
         self.ensemble = self._setup_constraint(constraint, self.N)
         self.failed = False
         self.n_failed = 0

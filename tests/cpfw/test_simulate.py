@@ -48,7 +48,7 @@ def test_observation_noise_has_covariance_R():
 # -- divergence is an error, never NaN data (docs/architecture.md#failures) ---------------------
 DIVERGING = {
     "huge F": {"F": 1e6},
-    "huge sigma_x": {"sigma_x": 1e200},
+    "huge sigma_x": {"sigma_x": 1e100},  # 1e200 is refused at creation (variance overflows)
     "huge F, late": {"F": 60.0},
 }
 

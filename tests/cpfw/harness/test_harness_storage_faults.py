@@ -261,9 +261,10 @@ def test_read_only_out_folder_cannot_be_created(tmp_path, monkeypatch):
 def test_out_naming_a_file_or_below_a_file(tmp_path):
     f = tmp_path / "data.nc"
     f.write_bytes(b"keep me")
-    with pytest.raises(StorageError, match=f"{f} exists and is not a folder"):
+    # a usage error (exit 2 on the command line), raised before any work
+    with pytest.raises(cpfw.ParameterError, match=f"out: {f} exists and is not a folder"):
         cpfw.compare(SPEC, out=f, executor="serial", quiet=True)
-    with pytest.raises(StorageError, match="not a folder") as info:
+    with pytest.raises(cpfw.ParameterError, match="not a folder") as info:
         cpfw.compare(SPEC, out=f / "sub", executor="serial", quiet=True)
     assert str(f) in str(info.value)
     assert f.read_bytes() == b"keep me"
