@@ -2,11 +2,15 @@
 
     cpfw run spec.toml --out DIR [--executor processes|serial|dask] [--scheduler ADDR]
                                  [--workers N] [--quiet] [--retry-failed]
+                                 [--check | --update-expected]
     cpfw plot DIR
     cpfw reproduce erdogan2026 [--quick] [--out DIR] [--executor ...] [--quiet]
+                               [--check | --update-expected]
 
 ``run`` and ``reproduce`` exit with status 1 when some cells failed (their tracebacks are in the
-cell files and in the ``error`` variable of results.nc), 0 otherwise.
+cell files and in the ``error`` variable of results.nc), 0 otherwise. ``--check`` compares the
+run with the spec's ``[expected]`` table (:mod:`cpfw.harness.expected`) and exits with status 1
+on any DRIFT row; ``--update-expected`` rewrites that table from the run and prints the diff.
 """
 
 from __future__ import annotations
@@ -30,6 +34,47 @@ def _add_exec_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: cores)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--retry-failed", action="store_true", help="recompute cells recorded as failed")
+
+
+def _add_expected_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--check",
+        action="store_true",
+        help="compare the mean NMSE with the spec's [expected] table; exit 1 on any drift",
+    )
+    g.add_argument(
+        "--update-expected",
+        action="store_true",
+        help="rewrite the spec's [expected] table from this run and print the diff",
+    )
+
+
+def _expected_step(args, spec_file, spec, ds, out) -> int:
+    """After a run: the --check table (status 1 on drift) or the --update-expected rewrite."""
+    from .expected import check_run, format_rows, update_spec_file
+
+    if args.check:
+        rows = check_run(spec, ds, out)
+        for line in format_rows(spec, rows):
+            print(line)
+        drift = [r for r in rows if not r.ok]
+        if drift:
+            print(
+                f"cpfw: DRIFT in {len(drift)} of {len(rows)} rows of the [expected] table of "
+                f"{spec_file}: " + ", ".join(f"{r.label} {r.value}" for r in drift),
+                file=sys.stderr,
+            )
+            return 1
+        print(f"check: {len(rows)} rows ok ({spec_file})")
+        return 0
+    if args.update_expected:
+        if int(ds["failed"].sum()):
+            print(f"cpfw: cells failed; {spec_file} left unchanged", file=sys.stderr)
+            return 1
+        diff = update_spec_file(spec_file, spec, ds)
+        print(diff if diff else f"{spec_file}: [expected] unchanged", end="" if diff else "\n")
+    return 0
 
 
 def _exec_kwargs(args) -> dict:
@@ -80,11 +125,18 @@ def _failed_lines(ds, limit=5) -> list[str]:
 
 def _cmd_run(args) -> int:
     from . import compare, last_summary
+    from .spec import load_spec
 
-    ds = compare(args.spec, out=args.out, **_exec_kwargs(args))
+    spec = load_spec(args.spec)
+    if args.check and not spec.expected:
+        from ..cli import UsageError
+
+        raise UsageError(f"--check: {args.spec} has no [expected] table")
+    ds = compare(spec, out=args.out, **_exec_kwargs(args))
     for line in _failed_lines(ds) if last_summary["failed"] else []:
         print(line, file=sys.stderr)
-    return _report(args.out, last_summary)
+    status = _report(args.out, last_summary)
+    return max(status, _expected_step(args, args.spec, spec, ds, args.out))
 
 
 def _cmd_plot(args) -> int:
@@ -113,6 +165,7 @@ def _cmd_reproduce(args) -> int:
     from .reproduce import reproduce
 
     kw = _exec_kwargs(args)
+    checked = _expected_specs(args) if args.check or args.update_expected else {}
     res = reproduce(args.experiment, quick=args.quick, out=args.out, **kw)
     failed = int(res["fig1"]["failed"].sum()) + int(res["fig2"]["failed"].sum())
     for line in _nmse_table(res["fig1"]):
@@ -121,10 +174,32 @@ def _cmd_reproduce(args) -> int:
     print(f"results: {out / 'fig1' / 'results.nc'}, {out / 'fig2' / 'results.nc'}")
     for p in res["pngs"]:
         print(f"wrote {p}")
+    status = 0
     if failed:
         print(f"cpfw: {failed} cells failed (see the 'error' variable)", file=sys.stderr)
-        return 1
-    return 0
+        status = 1
+    for tag, (path, spec) in checked.items():
+        status = max(status, _expected_step(args, path, spec, res[tag], out / tag))
+    return status
+
+
+def _expected_specs(args) -> dict:
+    """{tag: (spec file, Spec)} of the experiment's specs that --check / --update-expected use:
+    those with an [expected] table (--update-expected: every spec with n_runs >= 2)."""
+    from .reproduce import EXPERIMENTS, spec_path
+    from .spec import Spec
+
+    found = {}
+    for stem in EXPERIMENTS[args.experiment]:
+        path = spec_path(stem + ("_quick" if args.quick else ""))
+        spec = Spec.from_toml(path)
+        if spec.expected or (args.update_expected and spec.n_runs >= 2):
+            found[stem.rsplit("_", 1)[1]] = (path, spec)
+    if not found:
+        from ..cli import UsageError
+
+        raise UsageError(f"--check: no spec of {args.experiment} has an [expected] table")
+    return found
 
 
 def _add_commands(sub) -> None:
@@ -134,6 +209,7 @@ def _add_commands(sub) -> None:
     r.add_argument("spec", help="the experiment spec, a TOML file")
     r.add_argument("--out", required=True, help="output directory (a rerun resumes it)")
     _add_exec_args(r)
+    _add_expected_args(r)
     r.set_defaults(func=_cmd_run)
     p = sub.add_parser("plot", help="draw the figures of an experiment directory (PNG)")
     p.add_argument("dir", help="an experiment directory written by cpfw run")
@@ -143,6 +219,7 @@ def _add_commands(sub) -> None:
     q.add_argument("--quick", action="store_true", help="a small version (about a minute)")
     q.add_argument("--out", default=None, help="output directory (default: ./<experiment>[-quick])")
     _add_exec_args(q)
+    _add_expected_args(q)
     q.set_defaults(func=_cmd_reproduce)
 
 

@@ -35,6 +35,17 @@ TOML layout::
     nmse_vs = "d_x"
     kde = {run = 0, n = 75, components = [1, 10, 50, 60], component_base = 1}
 
+    [expected]                          # optional: the scores a run must give (--check), see
+    cpfw = "0.1.0"                      # cpfw.harness.expected; no effect on numbers or hash
+    date = "2026-12-14"
+    k_se = 4.0
+    floor = 0.05
+    d_x = [50, 100, 150]
+    nmse.pf = [1.01, 1.09, 1.12]
+    tol.pf = [0.051, 0.055, 0.056]
+    nmse.cpf = [0.086, 0.086, 0.1]
+    tol.cpf = [0.0052, 0.0051, 0.0066]
+
 Errors (unknown keys, wrong types, empty sweeps, conflicting sweeps) are :class:`SpecError`, a
 :class:`cpfw.errors.ParameterError` whose parameter is the dotted key (``filters.CPF.N``) and
 whose message names the file and line.
@@ -60,7 +71,7 @@ from ..results import to_jsonable
 __all__ = ["Spec", "SpecError", "Sweep", "load_spec", "KEEP_CHOICES"]
 
 KEEP_CHOICES = ("metrics", "estimates", "particles")
-TOP_KEYS = ("title", "seed", "n_runs", "plugins", "model", "filters", "output", "plot")
+TOP_KEYS = ("title", "seed", "n_runs", "plugins", "model", "filters", "output", "plot", "expected")
 OUTPUT_KEYS = ("keep", "particle_times")
 PLOT_KEYS = ("nmse_vs", "rmse_at", "kde")
 KDE_KEYS = ("run", "n", "components", "component_base", "point")
@@ -157,6 +168,8 @@ class Spec:
         Modules with ``@cpfw.hookimpl`` functions, imported and registered in every worker.
     plot : dict
         What ``cpfw plot`` draws; does not enter the spec hash.
+    expected : dict
+        The scores a run must give (:mod:`cpfw.harness.expected`); does not enter the spec hash.
     """
 
     model: dict
@@ -167,6 +180,7 @@ class Spec:
     plugins: list = field(default_factory=list)
     title: str = ""
     plot: dict = field(default_factory=dict)
+    expected: dict = field(default_factory=dict)
     source: str | None = field(default=None, repr=False, compare=False)
     _locator: _Locator | None = field(default=None, repr=False, compare=False)
 
@@ -333,6 +347,9 @@ class Spec:
                 ("plot", "nmse_vs"),
                 f"{self.plot['nmse_vs']!r} is not a sweep dim; sweep dims: {', '.join(self.dims) or '(none)'}",
             )
+        from .expected import validate_expected
+
+        self.expected = validate_expected(self, self.expected)
 
     def _collect_sweeps(self) -> dict[str, Sweep]:
         sweeps: dict[str, Sweep] = {}
@@ -485,6 +502,8 @@ class Spec:
             "output": copy.deepcopy(self.output),
             "plot": copy.deepcopy(self.plot),
         }
+        if self.expected:
+            d["expected"] = copy.deepcopy(self.expected)
         return to_jsonable(d)
 
     def to_json(self) -> str:
@@ -492,10 +511,11 @@ class Spec:
         return json.dumps(self.to_dict())
 
     def numbers_dict(self) -> dict:
-        """The parts that decide the numbers (no title, no plot table)."""
+        """The parts that decide the numbers (no title, no plot or expected table)."""
         d = self.to_dict()
         d.pop("title")
         d.pop("plot")
+        d.pop("expected", None)
         return d
 
     @property
