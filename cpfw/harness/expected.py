@@ -19,7 +19,8 @@ the mean NMSE over the runs of the new run; a failed run makes the row's mean Na
 Other sweep dims of the spec must have a single value. The standard error of the mean is
 ``std(ddof=1) / sqrt(n_runs)`` of the per-run NMSE of the measuring run; ``floor`` guards the
 rows whose runs happened to agree closely (a small spec has few runs, and its SE estimate is
-noisy). :func:`expected_table` measures a table, :func:`update_spec_file` rewrites only the
+noisy). ``k_se`` and ``floor`` are the rule :func:`expected_table` applies (kept across updates;
+edit them and update again to change it); ``--check`` reads only ``tol``. :func:`expected_table` measures a table, :func:`update_spec_file` rewrites only the
 ``[expected]`` block of a TOML file (comments and the rest of the layout are kept). When a
 rewrite is legitimate: docs/architecture.md#results and CONTRIBUTING.md.
 """
@@ -49,6 +50,8 @@ __all__ = [
     "FLOOR",
     "Row",
     "validate_expected",
+    "expected_dim",
+    "rows_json",
     "check",
     "check_run",
     "format_rows",

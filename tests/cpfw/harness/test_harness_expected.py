@@ -242,10 +242,27 @@ def test_check_without_expected_is_a_usage_error(tmp_path, capsys):
 
 
 def test_shipped_fig1_specs_expect_every_filter_and_d_x():
-    for name in ("erdogan2026_fig1_quick",):
+    for name in ("erdogan2026_fig1_quick",):  # TODO full
         spec = Spec.from_toml(spec_path(name))
         exp = spec.expected
         assert exp, f"{name} has no [expected] table"
         assert exp["d_x"] == list(spec.sweeps["d_x"].values)
         assert list(exp["nmse"]) == list(spec.filters) == list(exp["tol"])
         assert exp["k_se"] == 4.0
+
+
+def test_reproduce_checks_and_updates_the_fig1_specs_only():
+    from argparse import Namespace
+
+    from cpfw.harness.cli import _expected_specs
+
+    for quick in (True, False):
+        for checking, update in ((True, False), (False, True)):
+            args = Namespace(
+                experiment="erdogan2026", quick=quick, check=checking, update_expected=update
+            )
+            found = _expected_specs(args)
+            assert list(found) == ["fig1"]  # Fig. 2 is one run: no spread, no table
+            path, spec = found["fig1"]
+            assert path == spec_path("erdogan2026_fig1" + ("_quick" if quick else ""))
+            assert spec.n_runs >= 2

@@ -1,5 +1,6 @@
 """`cpfw reproduce erdogan2026 --quick` with no configuration: both figures and the Datasets."""
 
+import json
 import subprocess
 import sys
 
@@ -49,6 +50,7 @@ def test_reproduce_quick_cli(tmp_path):
             "--quick",
             "--out",
             str(out),
+            "--check",
         ],
         capture_output=True,
         text=True,
@@ -74,3 +76,7 @@ def test_reproduce_quick_cli(tmp_path):
     assert kept["particles"].shape == (3, 1, 100, 80)
     np.testing.assert_allclose(kept["kept_time"].values, [7.5])
     assert "mean NMSE" in res.stdout and "CPF" in res.stdout
+    # --check: the shipped quick spec's [expected] rows all hold (an unperturbed run passes)
+    assert "check: 12 rows ok" in res.stdout, res.stdout
+    stored = json.loads(fig1.attrs["expected_check"])
+    assert stored["status"] == "ok" and len(stored["rows"]) == 12
