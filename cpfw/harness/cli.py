@@ -5,12 +5,13 @@
                                  [--check | --update-expected]
     cpfw plot DIR
     cpfw reproduce erdogan2026 [--quick] [--out DIR] [--executor ...] [--quiet]
-                               [--check | --update-expected]
+                               [--check | --update-expected [--from DIR]]
 
 ``run`` and ``reproduce`` exit with status 1 when some cells failed (their tracebacks are in the
 cell files and in the ``error`` variable of results.nc), 0 otherwise. ``--check`` compares the
 run with the spec's ``[expected]`` table (:mod:`cpfw.harness.expected`) and exits with status 1
-on any DRIFT row; ``--update-expected`` rewrites that table from the run and prints the diff.
+on any DRIFT row; ``--update-expected`` rewrites that table from the run and prints the diff
+(with ``--from DIR``: from the finished cells of an earlier reproduce, read only, no run).
 """
 
 from __future__ import annotations
@@ -166,6 +167,8 @@ def _cmd_reproduce(args) -> int:
 
     kw = _exec_kwargs(args)
     checked = _expected_specs(args) if args.check or args.update_expected else {}
+    if args.from_dir is not None:
+        return _update_from_dir(args, checked)
     res = reproduce(args.experiment, quick=args.quick, out=args.out, **kw)
     failed = int(res["fig1"]["failed"].sum()) + int(res["fig2"]["failed"].sum())
     for line in _nmse_table(res["fig1"]):
@@ -181,6 +184,29 @@ def _cmd_reproduce(args) -> int:
     for tag, (path, spec) in checked.items():
         status = max(status, _expected_step(args, path, spec, res[tag], out / tag))
     return status
+
+
+def _update_from_dir(args, checked) -> int:
+    """--update-expected --from DIR: measure from DIR's finished cells; compute and write nothing
+    there."""
+    from pathlib import Path
+
+    from .expected import finished_results, update_spec_file
+
+    if not args.update_expected:
+        from ..cli import UsageError
+
+        raise UsageError("--from is only used with --update-expected")
+    for tag, (path, spec) in checked.items():
+        ds, complete = finished_results(Path(args.from_dir) / tag, spec)
+        if complete < spec.n_runs:
+            print(
+                f"{args.from_dir}/{tag}: runs 0..{complete - 1} of {spec.n_runs} have finished; "
+                f"the table is measured over those {complete} (runs = {complete})"
+            )
+        diff = update_spec_file(path, spec, ds, runs=complete)
+        print(diff if diff else f"{path}: [expected] unchanged", end="" if diff else "\n")
+    return 0
 
 
 def _expected_specs(args) -> dict:
@@ -220,6 +246,14 @@ def _add_commands(sub) -> None:
     q.add_argument("--out", default=None, help="output directory (default: ./<experiment>[-quick])")
     _add_exec_args(q)
     _add_expected_args(q)
+    q.add_argument(
+        "--from",
+        dest="from_dir",
+        default=None,
+        metavar="DIR",
+        help="with --update-expected: measure from the finished cells of DIR (an earlier "
+        "reproduce --out DIR), computing and writing nothing there",
+    )
     q.set_defaults(func=_cmd_reproduce)
 
 

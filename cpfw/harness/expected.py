@@ -8,6 +8,7 @@ quietly worse) does not land unnoticed. TOML layout::
     [expected]
     cpfw = "0.1.0"                 # the cpfw version the numbers were measured with
     date = "2026-12-14"            # the UTC date of the measurement
+    runs = 4                       # measured over runs 0..runs-1 (normally n_runs)
     k_se = 4.0                     # tol = max(k_se * SE, floor * nmse), SE over the spec's runs
     floor = 0.05                   # a relative floor: never less than 5 % of the expected NMSE
     d_x = [20, 40, 60, 80]         # the sweep dim the lists follow, and its values
@@ -15,7 +16,8 @@ quietly worse) does not land unnoticed. TOML layout::
     tol.PF = [0.061, 0.072, 0.061, 0.07]
 
 A row (filter, sweep value) is *ok* when ``|measured - expected| <= tol``, where ``measured`` is
-the mean NMSE over the runs of the new run; a failed run makes the row's mean NaN, a DRIFT.
+the mean NMSE of the new run over its runs ``0..runs-1`` (the runs are seeded, so these are the
+runs the table was measured on); a failed run makes the row's mean NaN, a DRIFT.
 Other sweep dims of the spec must have a single value. The standard error of the mean is
 ``std(ddof=1) / sqrt(n_runs)`` of the per-run NMSE of the measuring run; ``floor`` guards the
 rows whose runs happened to agree closely (a small spec has few runs, and its SE estimate is
@@ -59,12 +61,13 @@ __all__ = [
     "render_block",
     "replace_block",
     "update_spec_file",
+    "finished_results",
 ]
 
 #: Default tolerance rule of a new table: K_SE standard errors of the mean, at least FLOOR x nmse.
 K_SE = 4.0
 FLOOR = 0.05
-META_KEYS = ("cpfw", "date", "k_se", "floor")
+META_KEYS = ("cpfw", "date", "runs", "k_se", "floor")
 TABLE_KEYS = ("nmse", "tol")
 _DATE_RE = re.compile(r"^\d{4}-\d{2}-\d{2}$")
 
@@ -119,6 +122,9 @@ def validate_expected(spec: Spec, expected: Any) -> dict:
         exp["date"] = exp["date"].isoformat()
     if not isinstance(exp["date"], str) or not _DATE_RE.match(exp["date"]):
         raise spec._err(root + ("date",), f'expected "YYYY-MM-DD", got {exp["date"]!r}')
+    exp["runs"] = spec._int(root + ("runs",), exp["runs"], 2)
+    if exp["runs"] > spec.n_runs:
+        raise spec._err(root + ("runs",), f"must be <= n_runs = {spec.n_runs}, got {exp['runs']}")
     exp["k_se"] = _number(spec, root + ("k_se",), exp["k_se"], positive=True)
     exp["floor"] = _number(spec, root + ("floor",), exp["floor"], positive=False)
     n_rows = 1
@@ -193,7 +199,7 @@ def check(spec: Spec, ds: xr.Dataset) -> list[Row]:
 
         raise SpecError("expected", f"the spec has no [expected] table {spec.locate(())}")
     rows = []
-    probe = _Probe(spec, expected_dim(spec))
+    probe = _Probe(spec, expected_dim(spec), spec.expected["runs"])
     for label, means in spec.expected["nmse"].items():
         for value, mean, tol in zip(_values(spec), means, spec.expected["tol"][label], strict=True):
             runs = probe.runs(ds, label, value)
@@ -265,14 +271,16 @@ def expected_table(
     floor: float | None = None,
     version: str | None = None,
     on: str | None = None,
+    runs: int | None = None,
 ) -> dict:
     """A new ``[expected]`` table measured from the results ``ds`` of ``spec``.
 
     ``k_se`` and ``floor`` default to the spec's current table, else :data:`K_SE` and
     :data:`FLOOR`; ``version`` to the running cpfw, ``on`` (the date) to today (UTC). The sweep
     dim is the spec's current one, else its only sweep dim, else its only sweep dim with more
-    than one value.
-    Raises ParameterError when a run failed or the spec has fewer than 2 runs (no spread).
+    than one value. ``runs``: measure over runs ``0..runs-1`` only (default: all ``n_runs``; fewer
+    when only those have finished, see :func:`finished_results`).
+    Raises ParameterError when one of those runs failed or there are fewer than 2 (no spread).
     """
     from .._version import __version__
     from ..errors import ParameterError
@@ -280,13 +288,17 @@ def expected_table(
     old = spec.expected or {}
     k_se = float(k_se if k_se is not None else old.get("k_se", K_SE))
     floor = float(floor if floor is not None else old.get("floor", FLOOR))
-    if spec.n_runs < 2:
+    runs = spec.n_runs if runs is None else int(runs)
+    if not 2 <= runs <= spec.n_runs:
         raise ParameterError(
-            "n_runs", "an [expected] table needs n_runs >= 2 (its tolerance is the spread)"
+            "runs",
+            f"an [expected] table needs 2 <= runs <= n_runs = {spec.n_runs} (its tolerance is the "
+            f"spread over the runs); got {runs}",
         )
-    if int(ds["failed"].sum()):
+    n_failed = int(ds["failed"].isel(run=slice(0, runs)).sum())
+    if n_failed:
         raise ParameterError(
-            "results", f"{int(ds['failed'].sum())} cells failed: no expected scores from this run"
+            "results", f"{n_failed} cells failed: no expected scores from this run"
         )
     dim = expected_dim(spec)
     if dim is None and len(spec.dims) == 1:
@@ -300,12 +312,13 @@ def expected_table(
     table: dict[str, Any] = {
         "cpfw": version or __version__,
         "date": on or datetime.now(UTC).date().isoformat(),
+        "runs": runs,
         "k_se": k_se,
         "floor": floor,
     }
     if dim is not None:
         table[dim] = values
-    probe = _Probe(spec, dim)
+    probe = _Probe(spec, dim, runs)
     nmse: dict[str, list[float]] = {}
     tol: dict[str, list[float]] = {}
     for label in spec.filters:
@@ -323,15 +336,39 @@ def expected_table(
 class _Probe:
     """Per-run NMSE at a sweep value, for a (possibly not yet set) expected dim."""
 
-    def __init__(self, spec: Spec, dim: str | None):
-        self.spec, self.dim = spec, dim
+    def __init__(self, spec: Spec, dim: str | None, n_runs: int):
+        self.spec, self.dim, self.n_runs = spec, dim, n_runs
 
     def runs(self, ds, label, value) -> np.ndarray:
         da = ds["nmse"].sel(filter=label)
         for d in self.spec.dims:
             i = list(self.spec.sweeps[d].values).index(value) if d == self.dim else 0
             da = da.isel({d: i})
-        return np.asarray(da.values, dtype=float)
+        return np.asarray(da.isel(run=slice(0, self.n_runs)).values, dtype=float)
+
+
+def finished_results(out: str | Path, spec: Spec) -> tuple[xr.Dataset, int]:
+    """The results of the finished cells of experiment directory ``out`` (read only: nothing is
+    computed or written there) and the number of leading runs whose every cell finished.
+
+    Raises ParameterError when ``out`` holds another experiment than ``spec``.
+    """
+    from ..errors import ParameterError
+    from . import cell_keys
+    from .store import assemble, cell_path, read_dir_spec, read_metrics
+
+    stored = read_dir_spec(out)
+    if stored.hash != spec.hash:
+        raise ParameterError("out", f"{out} holds another experiment than {spec.source}")
+    cells = {}
+    for key in cell_keys(spec):
+        path = cell_path(out, spec, key)
+        if path.exists():
+            cells[key] = read_metrics(path)
+    ds = assemble(spec, cells)
+    bad = ds["failed"].sum([d for d in ds["failed"].dims if d != "run"]).values
+    complete = int(np.argmax(bad > 0)) if (bad > 0).any() else spec.n_runs
+    return ds, complete
 
 
 def _round(x: float, sig: int) -> float:
@@ -364,6 +401,7 @@ def render_block(table: Mapping) -> str:
     notes = {
         "cpfw": "the cpfw version measured with",
         "date": "UTC date of the measurement",
+        "runs": "the runs measured: 0..runs-1",
         "k_se": "tol = max(k_se x SE of the mean over the runs, floor x nmse)",
         "floor": "relative floor of tol",
     }

@@ -38,6 +38,7 @@ TOML layout::
     [expected]                          # optional: the scores a run must give (--check), see
     cpfw = "0.1.0"                      # cpfw.harness.expected; no effect on numbers or hash
     date = "2026-12-14"
+    runs = 30
     k_se = 4.0
     floor = 0.05
     d_x = [50, 100, 150]
@@ -491,7 +492,9 @@ class Spec:
 
     # -- identity -----------------------------------------------------------------------------
     def to_dict(self) -> dict:
-        """The spec as a TOML-shaped dict (round-trips through :meth:`from_dict`)."""
+        """The spec as a TOML-shaped dict (round-trips through :meth:`from_dict`), without the
+        ``[expected]`` table: that belongs to the spec file, not to the experiment (an output
+        directory's spec.json and the results' ``spec`` attribute do not carry it)."""
         d = {
             "title": self.title,
             "seed": self.seed,
@@ -502,8 +505,6 @@ class Spec:
             "output": copy.deepcopy(self.output),
             "plot": copy.deepcopy(self.plot),
         }
-        if self.expected:
-            d["expected"] = copy.deepcopy(self.expected)
         return to_jsonable(d)
 
     def to_json(self) -> str:
@@ -511,11 +512,10 @@ class Spec:
         return json.dumps(self.to_dict())
 
     def numbers_dict(self) -> dict:
-        """The parts that decide the numbers (no title, no plot or expected table)."""
+        """The parts that decide the numbers (no title, no plot table)."""
         d = self.to_dict()
         d.pop("title")
         d.pop("plot")
-        d.pop("expected", None)
         return d
 
     @property

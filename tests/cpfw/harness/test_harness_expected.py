@@ -45,6 +45,7 @@ EXPECTED = """\
 [expected]
 cpfw = "0.1.0"
 date = "2026-12-14"
+runs = 3
 k_se = 4.0
 floor = 0.05
 d_x = [8, 12]
@@ -74,9 +75,8 @@ def test_expected_table_is_read_and_does_not_enter_the_hash(tmp_path):
     assert (
         with_exp.hash == without.hash
     )  # the numbers do not depend on what they are expected to be
-    # the table round-trips through the dict form (spec.json of an experiment directory)
-    assert Spec.from_dict(with_exp.to_dict()).expected == with_exp.expected
-    assert "expected" not in without.to_dict()
+    # the experiment's record (spec.json, the results' spec attribute) does not carry the table
+    assert with_exp.to_dict() == without.to_dict()
 
 
 @pytest.mark.parametrize(
@@ -266,3 +266,36 @@ def test_reproduce_checks_and_updates_the_fig1_specs_only():
             path, spec = found["fig1"]
             assert path == spec_path("erdogan2026_fig1" + ("_quick" if quick else ""))
             assert spec.n_runs >= 2
+
+
+def test_table_from_the_finished_runs_of_a_directory_read_only(reduced, tmp_path):
+    import shutil
+
+    from cpfw.harness.expected import finished_results, update_spec_file
+
+    root, path, _ = reduced
+    if not (root / "first" / "results.nc").exists():
+        assert main(cli(path, "--out", root / "first")) == 0
+    spec = Spec.from_toml(path)
+    partial = tmp_path / "partial"
+    shutil.copytree(root / "first", partial)
+    for cell in (partial / "cells").glob("CPF__run0002__*.nc"):  # run 2 not finished
+        cell.unlink()
+    before = {p: p.stat().st_mtime_ns for p in partial.rglob("*")}
+    ds, complete = finished_results(partial, spec)
+    assert complete == 2
+    assert {p: p.stat().st_mtime_ns for p in partial.rglob("*")} == before  # nothing written
+    copy = tmp_path / "spec.toml"
+    copy.write_text(path.read_text(encoding="utf-8"), encoding="utf-8")
+    update_spec_file(copy, spec, ds, runs=complete)
+    two = Spec.from_toml(copy)
+    assert two.expected["runs"] == 2
+    # a complete run is compared on the same runs 0..1: on this machine, exactly
+    full = cpfw.load(root / "first")
+    rows = check(two, full)
+    assert all(r.ok for r in rows)
+    assert [round(r.measured, 4) for r in rows] == [
+        round(float(full["nmse"].sel(filter=r.label).isel(run=slice(0, 2)).mean()), 4) for r in rows
+    ]
+    with pytest.raises(cpfw.ParameterError, match="runs"):
+        update_spec_file(copy, spec, ds, runs=1)
