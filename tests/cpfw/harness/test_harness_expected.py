@@ -242,7 +242,7 @@ def test_check_without_expected_is_a_usage_error(tmp_path, capsys):
 
 
 def test_shipped_fig1_specs_expect_every_filter_and_d_x():
-    for name in ("erdogan2026_fig1_quick",):  # TODO full
+    for name in ("erdogan2026_fig1", "erdogan2026_fig1_quick"):
         spec = Spec.from_toml(spec_path(name))
         exp = spec.expected
         assert exp, f"{name} has no [expected] table"
