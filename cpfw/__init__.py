@@ -79,6 +79,7 @@ __all__ = [
     "register",
     "rmse",
     "simulate",
+    "tune",
     "unregister",
 ]
 
@@ -105,7 +106,7 @@ def make_resampler(name: str, **params: Any) -> Resampler:
 
 def __getattr__(name: str) -> Any:
     # The harness pulls in more (multiprocessing, optional dask): import it on first use.
-    if name in ("compare", "load"):
+    if name in ("compare", "load", "tune"):
         from . import harness
 
         return getattr(harness, name)

@@ -11,6 +11,9 @@
   here with one single-threaded worker process per core. Workers of an existing cluster should be
   started with the thread limits in their environment; each cell also calls
   ``numba.set_num_threads(1)``.
+- a ``concurrent.futures.Executor`` made by :func:`process_pool`: cells go to its workers, which
+  outlive the call (``cpfw tune`` keeps one pool for all its trials). Closing the iterator early
+  cancels the cells not yet started.
 
 Runtime registrations (``cpfw.register`` in the parent) are not seen by worker processes: list
 such modules in the spec's ``plugins`` so every worker imports them.
@@ -22,6 +25,7 @@ import contextlib
 import multiprocessing
 import os
 from collections.abc import Iterator, Sequence
+from concurrent.futures import Executor
 from typing import Any
 
 import xarray as xr
@@ -120,6 +124,9 @@ def run_cells(
     """Run ``keys`` and yield ``(key, Dataset)`` in completion order."""
     if not keys:
         return
+    if isinstance(executor, Executor):
+        yield from _run_pool(spec_json, keys, executor)
+        return
     if executor == "serial":
         for key in keys:
             yield key, run_cell(spec_json, key)
@@ -154,6 +161,19 @@ def _run_processes(spec_json, keys, n) -> Iterator[tuple[CellKey, xr.Dataset]]:
             yield futures[fut], fut.result()
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _run_pool(spec_json, keys, pool) -> Iterator[tuple[CellKey, xr.Dataset]]:
+    from concurrent.futures import as_completed
+
+    with worker_env():  # a pool starts its workers during submits
+        futures = {pool.submit(run_cell, spec_json, k): k for k in keys}
+    try:
+        for fut in as_completed(futures):
+            yield futures[fut], fut.result()
+    finally:
+        for fut in futures:
+            fut.cancel()
 
 
 def _is_client(obj: Any) -> bool:

@@ -35,6 +35,9 @@ TOML layout::
     nmse_vs = "d_x"
     kde = {run = 0, n = 75, components = [1, 10, 50, 60], component_base = 1}
 
+    [tune]                              # optional: what ``cpfw tune`` tunes (cpfw.harness.tuning)
+    filter = "CPF"
+
 Errors (unknown keys, wrong types, empty sweeps, conflicting sweeps) are :class:`SpecError`, a
 :class:`cpfw.errors.ParameterError` whose parameter is the dotted key (``filters.CPF.N``) and
 whose message names the file and line.
@@ -60,7 +63,7 @@ from ..results import to_jsonable
 __all__ = ["Spec", "SpecError", "Sweep", "load_spec", "KEEP_CHOICES"]
 
 KEEP_CHOICES = ("metrics", "estimates", "particles")
-TOP_KEYS = ("title", "seed", "n_runs", "plugins", "model", "filters", "output", "plot")
+TOP_KEYS = ("title", "seed", "n_runs", "plugins", "model", "filters", "output", "plot", "tune")
 OUTPUT_KEYS = ("keep", "particle_times")
 PLOT_KEYS = ("nmse_vs", "rmse_at", "kde")
 KDE_KEYS = ("run", "n", "components", "component_base", "point")
@@ -157,6 +160,8 @@ class Spec:
         Modules with ``@cpfw.hookimpl`` functions, imported and registered in every worker.
     plot : dict
         What ``cpfw plot`` draws; does not enter the spec hash.
+    tune : dict
+        What ``cpfw tune`` tunes (checked by :mod:`cpfw.harness.tuning`); not in the spec hash.
     """
 
     model: dict
@@ -167,6 +172,7 @@ class Spec:
     plugins: list = field(default_factory=list)
     title: str = ""
     plot: dict = field(default_factory=dict)
+    tune: dict = field(default_factory=dict)
     source: str | None = field(default=None, repr=False, compare=False)
     _locator: _Locator | None = field(default=None, repr=False, compare=False)
 
@@ -327,6 +333,7 @@ class Spec:
                     raise self._err(
                         ("plot", "kde", key), f"unknown key; accepted: {', '.join(KDE_KEYS)}"
                     )
+        self.tune = self._table(("tune",), self.tune)
         self._sweeps = self._collect_sweeps()
         if "nmse_vs" in self.plot and self.plot["nmse_vs"] not in self.dims:
             raise self._err(
@@ -485,6 +492,8 @@ class Spec:
             "output": copy.deepcopy(self.output),
             "plot": copy.deepcopy(self.plot),
         }
+        if self.tune:
+            d["tune"] = copy.deepcopy(self.tune)
         return to_jsonable(d)
 
     def to_json(self) -> str:
@@ -492,10 +501,11 @@ class Spec:
         return json.dumps(self.to_dict())
 
     def numbers_dict(self) -> dict:
-        """The parts that decide the numbers (no title, no plot table)."""
+        """The parts that decide the numbers (no title, no plot or tune table)."""
         d = self.to_dict()
         d.pop("title")
         d.pop("plot")
+        d.pop("tune", None)
         return d
 
     @property
