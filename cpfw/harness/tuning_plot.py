@@ -87,8 +87,11 @@ def objective_vs_params(ds: xr.Dataset, path: str | Path | None = None) -> Figur
         space = json.loads(ds[name].attrs["search_space"])
         x = ds[name].values
         if space["kind"] == "categorical":
-            labels = [str(c) for c in space["choices"]]
-            x = np.array([labels.index(str(v)) if str(v) in labels else np.nan for v in x])
+            choices = space["choices"]
+            labels = [str(c) for c in choices]
+            numeric = all(isinstance(c, int | float) and not isinstance(c, bool) for c in choices)
+            keys = [float(c) for c in choices] if numeric else labels
+            x = np.array([keys.index(v) if v in keys else np.nan for v in x], dtype=float)
             ax.set_xticks(range(len(labels)), labels)
         x = x.astype(float)
         done = ok & (state == "COMPLETE")

@@ -391,3 +391,34 @@ def test_shipped_barrier_tuning_specs():
         cpfw.harness.validate(t.trial_spec(t.baseline_values()))
     with pytest.raises(cpfw.ParameterError, match="erdogan2026-barrier"):
         tuning_spec_path("nope")
+
+
+def test_tune_table_is_not_in_the_spec_hash():
+    spec = known_spec()
+    plain = {k: v for k, v in spec.items() if k != "tune"}
+    assert Spec.from_dict(spec).hash == Spec.from_dict(plain).hash
+    assert Spec.from_dict(spec).to_dict()["tune"]["trials"] == 40
+    with pytest.raises(SpecError) as info:
+        Spec.from_dict({**plain, "tune": 3})
+    assert info.value.parameter == "tune"
+
+
+def test_params_figure_places_numeric_choices(tmp_path):
+    from cpfw.harness.tuning_plot import objective_vs_params
+
+    ds = xr.Dataset(
+        {
+            "p": (
+                "trial",
+                [1.0, 2.0, 2.0],
+                {"search_space": '{"kind": "categorical", "choices": [1, 2]}'},
+            ),
+            "objective": ("trial", [0.5, 0.2, 0.3]),
+            "state": ("trial", np.array(["COMPLETE"] * 3, dtype=object)),
+        },
+        coords={"trial": [0, 1, 2]},
+        attrs={"best_trial": 1, "objective": "nmse"},
+    )
+    fig = objective_vs_params(ds, tmp_path / "p.png")
+    offsets = fig.axes[0].collections[0].get_offsets()
+    assert offsets[:, 0].tolist() == [0.0, 1.0, 1.0]  # choice positions, not NaN
