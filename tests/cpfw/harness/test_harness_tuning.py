@@ -19,7 +19,7 @@ import cpfw
 from cpfw.cli import main
 from cpfw.harness import Spec, SpecError
 from cpfw.harness.cells import make_data
-from cpfw.harness.tuning import TuneSpec, tuning_spec_path
+from cpfw.harness.tuning_spec import TuneSpec, tuning_spec_path
 
 optuna = pytest.importorskip("optuna")  # the tune extra; CI installs it (.ci/run)
 import tuning_test_plugin as plugin  # noqa: E402  (tests/support)
@@ -324,6 +324,11 @@ BAD = [
     ('[tune]\nfilter = "CPF"\n[tune.params]\nN = {choices = []}\n', "tune.params.N.choices", ""),
     ('[tune]\nfilter = "CPF"\n[tune.params]\nN = 5\n', "tune.params.N", "expected a table"),
     (
+        '[tune]\nfilter = "CPF"\n[tune.params]\nN = {low = 0, high = 10}\n',
+        "tune.params.N.low",
+        "N = 0 is refused",
+    ),
+    (
         '[tune]\nfilter = "CPF"\ntrials = 0\n[tune.params]\nN = {low = 1, high = 2}\n',
         "tune.trials",
         ">= 1",
@@ -347,8 +352,9 @@ def test_bad_tune_table_names_the_key_and_line(tmp_path, table, key, words):
     text = BASE + table
     path.write_text(text)
     with pytest.raises(SpecError) as info:
-        TuneSpec.from_spec(path)
+        cpfw.tune(path, out=tmp_path / "never", executor="serial")
     assert info.value.parameter == key
+    assert not (tmp_path / "never").exists()  # raised before any work
     msg = str(info.value)
     assert words in msg and "\n" not in msg
     leaf = key.split(".")[2] if key.startswith("tune.params.") else key.split(".")[-1]
