@@ -476,7 +476,7 @@ def _dry_build_ends(tspec: TuneSpec) -> None:
         for end, value in ends:
             try:
                 make_filter_for(tspec.trial_spec({**base, p.key: value}), key, model)
-            except ParameterError as exc:
+            except (ParameterError, ValueError, TypeError) as exc:
                 raise spec._err(p.path + (end,), f"{p.key} = {value!r} is refused: {exc}") from None
 
 
@@ -586,12 +586,13 @@ def tune(
                     catch=(_CellsFailed,),
                     gc_after_trial=False,
                 )
-        if len(failures) >= 3 and completed_here == 0:
-            raise TuningError(
-                f"the first {len(failures)} trials failed, the last with: {failures[-1]}"
-            )
         ds = results_dataset(study, tspec, url)
         write_atomic(out / "tuning.nc", ds)
+        if len(failures) >= 3 and completed_here == 0:
+            raise TuningError(
+                f"the first {len(failures)} trials failed (see the 'error' variable of "
+                f"{out / 'tuning.nc'}), the last with: {failures[-1]}"
+            )
         best = _best(study, optuna)
         paths = [out / "tuning.nc"]
         if best is not None:

@@ -19,6 +19,7 @@ import cpfw
 from cpfw.cli import main
 from cpfw.harness import Spec, SpecError
 from cpfw.harness.cells import make_data
+from cpfw.harness.tuning import TuningError
 from cpfw.harness.tuning_spec import TuneSpec, tuning_spec_path
 
 optuna = pytest.importorskip("optuna")  # the tune extra; CI installs it (.ci/run)
@@ -428,3 +429,23 @@ def test_params_figure_places_numeric_choices(tmp_path):
     fig = objective_vs_params(ds, tmp_path / "p.png")
     offsets = fig.axes[0].collections[0].get_offsets()
     assert offsets[:, 0].tolist() == [0.0, 1.0, 1.0]  # choice positions, not NaN
+
+
+def test_failed_cells_fail_their_trial_and_the_tuning_goes_on(tmp_path):
+    spec = known_spec(trials=8)
+    spec["filters"]["KO"]["fail_above"] = 0.0  # every a > 0 raises in batch_filter
+    ds = cpfw.tune(spec, out=tmp_path, executor="serial", quiet=True, plot=False)
+    failed = ds["state"].values == "FAIL"
+    assert np.array_equal(failed, ds["a"].values > 0) and failed.any() and not failed.all()
+    assert all("a is above fail_above" in e for e in ds["error"].values[failed])
+    assert np.all(np.isnan(ds["objective"].values[failed]))
+    assert ds.sizes["trial"] == 8  # failed trials count as finished: the study ends
+
+
+def test_a_tuning_whose_first_trials_all_fail_stops(tmp_path):
+    spec = known_spec(trials=20, baseline=False)
+    spec["filters"]["KO"]["fail_above"] = -10.0  # every trial fails
+    with pytest.raises(TuningError, match="first 3 trials failed.*fail_above"):
+        cpfw.tune(spec, out=tmp_path, executor="serial", quiet=True, plot=False)
+    with xr.open_dataset(tmp_path / "tuning.nc") as ds:
+        assert ds.sizes["trial"] == 3 and set(ds["state"].values) == {"FAIL"}
