@@ -449,3 +449,18 @@ def test_a_tuning_whose_first_trials_all_fail_stops(tmp_path):
         cpfw.tune(spec, out=tmp_path, executor="serial", quiet=True, plot=False)
     with xr.open_dataset(tmp_path / "tuning.nc") as ds:
         assert ds.sizes["trial"] == 3 and set(ds["state"].values) == {"FAIL"}
+
+
+def test_shipped_quick_tuning_runs_from_the_cli(tmp_path, capsys):
+    # one trial (the paper's mu = 50, k = 100 at d_x = 400, 2 runs of M = 30): the whole
+    # --quick tuning is 10 such trials, about 1.5 min on 2 cores
+    out = tmp_path / "barrier"
+    argv = ["tune", "erdogan2026-barrier", "--quick", "--trials", "1", "--out", str(out)]
+    assert main(argv + ["--workers", "2", "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "best: trial 0, nmse = " in printed and "[filters.CPF]" in printed
+    table = tomllib.loads((out / "best.toml").read_text())["filters"]["CPF"]
+    assert table["constraint_params"] == {"mu": 50.0, "k": 100.0, "p": 4.0}
+    with xr.open_dataset(out / "tuning.nc") as ds:
+        nmse = ds["run_objective"].values[0]
+    assert np.all((0 < nmse) & (nmse < 0.5))  # the CPF tracks at d_x = 400 (PF: NMSE ~ 1)
