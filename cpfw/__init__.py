@@ -84,6 +84,7 @@ __all__ = [
     "register",
     "rmse",
     "simulate",
+    "tune",
     "unregister",
 ]
 
@@ -113,7 +114,7 @@ def make_resampler(name: str, **params: Any) -> Resampler:
 
 def __getattr__(name: str) -> Any:
     # The harness pulls in more (multiprocessing, optional dask): import it on first use.
-    if name in ("compare", "load", "load_estimates"):
+    if name in ("compare", "load", "load_estimates", "tune"):
         from . import harness
 
         return getattr(harness, name)

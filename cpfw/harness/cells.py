@@ -184,10 +184,11 @@ def run_cell(spec_json: str, key: CellKey) -> xr.Dataset:
         t0 = time.perf_counter()
         filt = make_filter_for(spec, key, model)
         kp = spec.output.get("particle_times") if keep == "particles" else None
+        extra = {"keep_particles": kp} if kp else {}  # a plugin's batch_filter(zs) is enough
         if _takes_step_callback(filt):
-            out = filt.batch_filter(data["y"], keep_particles=kp or None, step_callback=collector)
-        else:  # a third-party filter without the hook: no calibration scores (NaN), no error
-            out = filt.batch_filter(data["y"], keep_particles=kp or None)
+            extra["step_callback"] = collector
+        # else: a third-party filter without the hook gets no calibration scores (NaN), no error
+        out = filt.batch_filter(data["y"], **extra)
         runtime = time.perf_counter() - t0 - collector.seconds
         ds = xr.Dataset(coords={"time": times})
         ds["nmse"] = nmse(out["mean"], data["truth"])

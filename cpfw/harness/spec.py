@@ -46,6 +46,8 @@ TOML layout::
     tol.pf = [0.051, 0.055, 0.056]
     nmse.cpf = [0.086, 0.086, 0.1]
     tol.cpf = [0.0052, 0.0051, 0.0066]
+    [tune]                              # optional: what ``cpfw tune`` tunes (cpfw.harness.tuning)
+    filter = "CPF"
 
 Errors (unknown keys, wrong types, empty sweeps, conflicting sweeps) are :class:`SpecError`, a
 :class:`cpfw.errors.ParameterError` whose parameter is the dotted key (``filters.CPF.N``) and
@@ -72,7 +74,18 @@ from ..results import to_jsonable
 __all__ = ["Spec", "SpecError", "Sweep", "load_spec", "KEEP_CHOICES"]
 
 KEEP_CHOICES = ("metrics", "estimates", "particles")
-TOP_KEYS = ("title", "seed", "n_runs", "plugins", "model", "filters", "output", "plot", "expected")
+TOP_KEYS = (
+    "title",
+    "seed",
+    "n_runs",
+    "plugins",
+    "model",
+    "filters",
+    "output",
+    "plot",
+    "expected",
+    "tune",
+)
 OUTPUT_KEYS = ("keep", "particle_times")
 PLOT_KEYS = ("nmse_vs", "rmse_at", "kde")
 KDE_KEYS = ("run", "n", "components", "component_base", "point")
@@ -182,6 +195,8 @@ class Spec:
         What ``cpfw plot`` draws; does not enter the spec hash.
     expected : dict
         The scores a run must give (:mod:`cpfw.harness.expected`); does not enter the spec hash.
+    tune : dict
+        What ``cpfw tune`` tunes (checked by :mod:`cpfw.harness.tuning`); not in the spec hash.
     """
 
     model: dict
@@ -193,6 +208,7 @@ class Spec:
     title: str = ""
     plot: dict = field(default_factory=dict)
     expected: dict = field(default_factory=dict)
+    tune: dict = field(default_factory=dict)
     source: str | None = field(default=None, repr=False, compare=False)
     _locator: _Locator | None = field(default=None, repr=False, compare=False)
 
@@ -358,6 +374,7 @@ class Spec:
                     raise self._err(
                         ("plot", "kde", key), f"unknown key; accepted: {', '.join(KDE_KEYS)}"
                     )
+        self.tune = self._table(("tune",), self.tune)
         self._sweeps = self._collect_sweeps()
         if "nmse_vs" in self.plot and self.plot["nmse_vs"] not in self.dims:
             raise self._err(
@@ -548,6 +565,8 @@ class Spec:
             "output": copy.deepcopy(self.output),
             "plot": copy.deepcopy(self.plot),
         }
+        if self.tune:
+            d["tune"] = copy.deepcopy(self.tune)
         return to_jsonable(d)
 
     def to_json(self) -> str:
@@ -555,10 +574,11 @@ class Spec:
         return json.dumps(self.to_dict())
 
     def numbers_dict(self) -> dict:
-        """The parts that decide the numbers (no title, no plot table)."""
+        """The parts that decide the numbers (no title, no plot or tune table)."""
         d = self.to_dict()
         d.pop("title")
         d.pop("plot")
+        d.pop("tune", None)
         return d
 
     @property
