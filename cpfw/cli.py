@@ -2,6 +2,7 @@
 
     cpfw plugins
     cpfw simulate --model lorenz96 --param d_x=100 --seed 0 --out data.nc
+    cpfw new plugin NAME [--out DIR]
 
 Argument errors exit with status 2 and one line on stderr.
 """
@@ -94,6 +95,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: Functions ``(subparsers) -> None`` that add more commands (the harness adds run/plot/reproduce).
 _EXTRA_COMMANDS: list = []
+
+
+def _add_new_command(sub) -> None:  # cpfw new plugin NAME (cpfw.scaffold)
+    from .scaffold import add_commands
+
+    add_commands(sub)
+
+
+_EXTRA_COMMANDS.append(_add_new_command)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
