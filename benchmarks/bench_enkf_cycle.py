@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import os
 
-os.environ["OPENBLAS_NUM_THREADS"] = "1"  # before numpy is imported (DESIGN.md section 7)
+os.environ["OPENBLAS_NUM_THREADS"] = "1"  # before numpy is imported (docs/performance.md#speed)
 
 import argparse  # noqa: E402
 import time  # noqa: E402

@@ -6,7 +6,7 @@ For N = 100 and d_x in {50, 100, 200, 400}, one observation window (100 EM steps
 fused numba kernel and for the generic numpy Euler-Maruyama path. The floor is the Gaussian draw:
 the same RNG path alone (numba drawing from the numpy Generator passed in, one draw per
 particle-component-step), and numpy's Generator.standard_normal(out=) for the numpy path.
-Target (issue 2): fused / floor <= 1.4 at d_x = 400 (DESIGN.md section 7: about 4.3 vs 3.5 ns).
+Target (issue 2): fused / floor <= 1.4 at d_x = 400 (docs/performance.md#speed: about 4.3 vs 3.5 ns).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 A cycle is ``predict(y_n)`` + ``update(y_n)``: the fused numba Euler-Maruyama kernel over one window
 (100 steps of h = 1e-3), then weights, ESS, estimates, resampling and bookkeeping. The kernel is
 wrapped in a timer, so the share outside it is measured inside the same cycles. N = 100,
-d_x in {50, 100, 200, 400} (DESIGN.md section 7). Target: share outside the kernel <= 5 % at
+d_x in {50, 100, 200, 400} (docs/performance.md#speed). Target: share outside the kernel <= 5 % at
 d_x = 400.
 
 Run: ``python benchmarks/bench_pf_cycle.py [--cycles 40]``.
@@ -16,13 +16,14 @@ import os
 import time
 import warnings
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as in the harness workers (DESIGN.md 7)
+# as in the harness workers (docs/performance.md#speed)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
 import cpfw  # noqa: E402
 
-# The peer figure from the issue / DESIGN.md section 7, measured earlier on this kind of machine,
+# The peer figure from the issue / docs/performance.md#speed, measured earlier on this kind of machine,
 # not by this script: DAPPER's PartFilt takes about 9.5x a fused numba kernel cycle at d_x = 400.
 DAPPER_PARTFILT_RATIO = 9.5
 
@@ -118,7 +119,7 @@ def main() -> None:
     )
     print(
         f"reference (not measured here): DAPPER's PartFilt takes about {DAPPER_PARTFILT_RATIO}x a "
-        "fused numba kernel cycle at d_x = 400 (DESIGN.md section 7)"
+        "fused numba kernel cycle at d_x = 400 (docs/performance.md#speed)"
     )
 
 

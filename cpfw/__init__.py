@@ -1,6 +1,6 @@
 """cpfw: constrained particle filters for continuous-discrete state space models.
 
-The public API (DESIGN.md section 6)::
+The public API (docs/architecture.md#public-api)::
 
     import cpfw
     cpfw.plugins()

@@ -1,4 +1,4 @@
-"""The filter base class: filterpy-style stepping and ``batch_filter`` (DESIGN.md sections 3-4).
+"""The filter base class: filterpy-style stepping and ``batch_filter`` (docs/architecture.md#protocols, docs/architecture.md#results).
 
 A filter starts at t_0 and steps through the model's observation times t_1..t_M. ``predict``
 moves to the next time, ``update`` assimilates the observation there. ``batch_filter`` runs every
@@ -186,7 +186,7 @@ class FilterBase:
         return {"log_likelihood_total": float(self.log_likelihood_total)}
 
     def batch_filter(self, zs: Any, keep_particles: Iterable[int] | None = None) -> xr.Dataset:
-        """Filter y_1..y_M and return the results Dataset (DESIGN.md section 4).
+        """Filter y_1..y_M and return the results Dataset (docs/architecture.md#results).
 
         Parameters
         ----------

@@ -1,4 +1,4 @@
-"""pluggy hook specifications of cpfw (DESIGN.md section 3).
+"""pluggy hook specifications of cpfw (docs/architecture.md#hooks).
 
 A plugin module implements any of these with :data:`cpfw.hookimpl`; each returns a list of
 :class:`cpfw.protocols.PluginSpec`. Third parties declare their modules in the ``cpfw``

@@ -1,4 +1,4 @@
-"""Error metrics of the data-assimilation habit (DESIGN.md sections 2 and 4)."""
+"""Error metrics of the data-assimilation habit (docs/method.md#lorenz96, docs/architecture.md#results)."""
 
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 
 Concrete models (plugins) subclass :class:`SDEModel` and supply the drift, diffusion, prior and
 initial truth; this class owns observation times, the step count of a window and the observation
-model (DESIGN.md sections 1 and 3).
+model (docs/method.md#continuous-discrete-model, docs/architecture.md#protocols).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Linear-Gaussian observation model y = H x + U, U ~ N(0, R), with missing components.
 
-The log-likelihood is the *normalised* Gaussian density (DESIGN.md section 1), so a particle
+The log-likelihood is the *normalised* Gaussian density (docs/method.md#continuous-discrete-model), so a particle
 filter's marginal-likelihood estimate is comparable with the Kalman filter's. NaN entries of an
 observation are missing: the density is that of the observed components alone, which is the same as
 deleting those rows of H and the rows and columns of R.

@@ -1,4 +1,4 @@
-"""The particle-filter base class (DESIGN.md sections 1-3).
+"""The particle-filter base class (docs/method.md#continuous-discrete-model, docs/method.md#constrained-model).
 
 :class:`ParticleFilter` owns what every particle filter shares: particles (N, d_x) and normalised
 log-weights (N,), the weighted estimates, ESS-triggered resampling, the log marginal likelihood
@@ -7,7 +7,7 @@ estimate, weight collapse as a recorded state, and the ``constraint=`` plumbing.
 constraint, which turns the kernel into K^_n and may replace the prior by pi^_0. The auxiliary PF
 (plugin ``auxiliary``) subclasses it and reuses its moves, weighting and bookkeeping.
 
-One observation cycle of the bootstrap PF (DESIGN.md section 1), with w_{n-1} the normalised weights:
+One observation cycle of the bootstrap PF (docs/method.md#continuous-discrete-model), with w_{n-1} the normalised weights:
 
     predict:  x_n^i ~ K_n(x_{n-1}^i, .)           (or K^_n with a constraint; Window carries y_{n-1}, y_n)
     update:   log w_n^i = log w_{n-1}^i + log g_n(x_n^i) [+ proposal / truncation terms] - log Z_n
@@ -57,7 +57,7 @@ def weighted_cov(x: np.ndarray, w: np.ndarray) -> np.ndarray:
 def log_normalise(logw: np.ndarray) -> tuple[np.ndarray, float]:
     """(logw - log sum exp(logw), log sum exp(logw)) for a (N,) array with a finite maximum.
 
-    The maximum is subtracted before exponentiating (DESIGN.md section 1: weights in log space).
+    The maximum is subtracted before exponentiating (docs/method.md#continuous-discrete-model: weights in log space).
     """
     m = float(logw.max())
     total = m + float(np.log(np.exp(logw - m).sum()))

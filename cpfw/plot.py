@@ -1,4 +1,4 @@
-"""Figures of comparison results (matplotlib, Agg, PNG; DESIGN.md section 4).
+"""Figures of comparison results (matplotlib, Agg, PNG; docs/architecture.md#results).
 
 - :func:`nmse_vs`: NMSE against a sweep dim, mean over runs with a band of +-1 standard deviation
   per filter (the CPF paper's Fig. 1).

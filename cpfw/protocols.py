@@ -1,4 +1,4 @@
-"""The protocols that plugins implement (DESIGN.md section 3).
+"""The protocols that plugins implement (docs/architecture.md#protocols).
 
 Shapes: particles and ensembles are ``(N, d_x)`` float64 C-contiguous arrays; an observation is a
 ``(d_y,)`` float array in which NaN marks a missing component; log-weights are ``(N,)``. Time is in
@@ -21,7 +21,7 @@ ExtraDrift = Callable[[np.ndarray, float], np.ndarray]
 
 @runtime_checkable
 class Model(Protocol):
-    """A continuous-discrete state space model S = (pi_0, K, g) (DESIGN.md section 1).
+    """A continuous-discrete state space model S = (pi_0, K, g) (docs/method.md#continuous-discrete-model).
 
     Attributes
     ----------
@@ -160,7 +160,7 @@ class ConstrainedKernel(Protocol):
 
 @runtime_checkable
 class Constraint(Protocol):
-    """A way to restrict the dynamics to sets C_n (DESIGN.md sections 1-2).
+    """A way to restrict the dynamics to sets C_n (docs/method.md#constrained-model).
 
     ``constrain`` turns a kernel into a :class:`ConstrainedKernel`; ``sample_prior`` draws from the
     constrained prior pi^_0 (or returns None to keep pi_0); ``log_weight_mask`` is the likelihood
@@ -185,7 +185,7 @@ class Resampler(Protocol):
 
 @runtime_checkable
 class Filter(Protocol):
-    """A filterpy-style filter (DESIGN.md section 3).
+    """A filterpy-style filter (docs/architecture.md#protocols).
 
     ``predict(z_next=None)`` moves to the next observation time (look-ahead filters read
     ``z_next``); ``update(z)`` weights and, when due, resamples. ``x`` and ``P`` are the current

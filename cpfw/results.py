@@ -1,4 +1,4 @@
-"""CF-style attributes and JSON configuration for result Datasets (DESIGN.md section 4)."""
+"""CF-style attributes and JSON configuration for result Datasets (docs/architecture.md#results)."""
 
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 
 Every random draw in cpfw comes from an explicit :class:`numpy.random.Generator`. Streams for
 independent pieces of work are spawned from a :class:`numpy.random.SeedSequence` keyed by what
-they are for (sweep point, run, role; DESIGN.md section 3), so a number never depends on the order
+they are for (sweep point, run, role; docs/architecture.md#shapes-and-seeding), so a number never depends on the order
 in which work is done or on how many other pieces there are.
 """
 

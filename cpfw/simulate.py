@@ -1,4 +1,4 @@
-"""Truth and observations from a model (DESIGN.md sections 1 and 4)."""
+"""Truth and observations from a model (docs/method.md#continuous-discrete-model, docs/architecture.md#results)."""
 
 from __future__ import annotations
 

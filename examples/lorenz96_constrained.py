@@ -4,7 +4,7 @@
                                             [--p 8 4] [--out lorenz96_constrained.png]
 
 Each run draws a new model (H, observed indices, spun-up truth) and new data; every filter of a
-run sees the same data (DESIGN.md section 2: sigma_x^2 = sigma_y^2 = 1/2, h = 1e-3, observations
+run sees the same data (docs/method.md#lorenz96: sigma_x^2 = sigma_y^2 = 1/2, h = 1e-3, observations
 every 0.1, d_y = 3 d_x / 5, T = 10). Printed: the NMSE of each filter per run, and how often the
 true state lies in C_n = {||y_n - H x||^2 / (2 sigma_y^2) < p} (for d_y = 30 it almost never
 does: P(chi^2_30 < 2p) = 0.017 at p = 8). The barrier CPF is run for every p given (default 8, the

@@ -1,4 +1,4 @@
-"""The comparison harness: filters compared on identical data over sweeps (DESIGN.md sections 4-5).
+"""The comparison harness: filters compared on identical data over sweeps (docs/architecture.md#running-at-scale).
 
     import cpfw
     res = cpfw.compare("spec.toml", out="results/")          # processes (default), serial or dask
@@ -149,7 +149,7 @@ def compare(
     xarray.Dataset
         dims ``filter``, ``run``, the sweep dims, ``time``: ``nmse``, ``rmse``, ``ess``,
         ``runtime``, ``failed``, ``n_collapsed``, ``error``; the spec as the JSON attributes
-        ``spec`` and ``config`` (DESIGN.md section 4).
+        ``spec`` and ``config`` (docs/architecture.md#results).
     """
     spec = load_spec(spec)
     if not (executor in EXECUTORS or isinstance(executor, str) and "://" in executor) and not (

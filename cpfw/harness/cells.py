@@ -1,7 +1,7 @@
 """One cell of an experiment: (filter, model sweep point, filter sweep point, run).
 
 :func:`run_cell` is a pure function of the spec and the cell key, so every executor gives the same
-numbers (DESIGN.md sections 3 and 5):
+numbers (docs/architecture.md#shapes-and-seeding):
 
 - the data of a (model sweep point, run) come from ``keyed_seed_sequence(seed, "data", *model_point,
   run)``, spawned into a model stream (H, observed indices, spin-up) and a simulation stream (truth

@@ -1,4 +1,4 @@
-"""Executors: where cells run (DESIGN.md section 5). Each yields (key, cell Dataset) as cells finish.
+"""Executors: where cells run (docs/architecture.md#running-at-scale). Each yields (key, cell Dataset) as cells finish.
 
 - ``serial``: in this process, in cell order.
 - ``processes`` (the default): a ``concurrent.futures.ProcessPoolExecutor`` with one long-lived

@@ -1,4 +1,4 @@
-"""The experiment specification: a Python object or a TOML file (DESIGN.md section 5).
+"""The experiment specification: a Python object or a TOML file (docs/architecture.md#running-at-scale).
 
 A spec names a model with parameters, a table of named filter configurations, ``n_runs``, a
 ``seed`` and what to keep. Any model or filter parameter (also inside ``constraint_params``) given

@@ -1,4 +1,4 @@
-"""The output directory of an experiment (DESIGN.md sections 4-5).
+"""The output directory of an experiment (docs/architecture.md#storage).
 
     DIR/spec.json        the spec (JSON), its hash and the cpfw version; a rerun must match it
     DIR/cells/*.nc       one small netCDF file per finished cell (written to a temp name, renamed)

@@ -1,6 +1,6 @@
 """The barrier constraint (plugin ``barrier``): the approximate K^_n of the CPF experiments.
 
-DESIGN.md section 2. Within [t_{n-1}, t_n] a centre in observation space moves linearly,
+docs/method.md#barrier. Within [t_{n-1}, t_n] a centre in observation space moves linearly,
 
     c(t) = c_{n-1} + (t - t_{n-1}) / (t_n - t_{n-1}) (y_n - c_{n-1}),
 

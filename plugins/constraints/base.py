@@ -1,7 +1,7 @@
 """What the constraint plugins share: the sets C_0 and C_n of a model, and the constrained prior.
 
 C_0 is the hypercube of side ``prior_side`` prior standard deviations around the prior's centre
-(DESIGN.md section 2: side 3 sigma_x), or an explicit :class:`~.sets.Box` (``prior_box``);
+(docs/method.md#constraint-sets: side 3 sigma_x), or an explicit :class:`~.sets.Box` (``prior_box``);
 pi^_0 = 1_{C_0} pi_0 / pi_0(C_0) is sampled coordinate-wise with truncated normals (exact for a
 product-Gaussian prior such as Lorenz-96's N(x_0, sigma_x^2 I)). C_n is the likelihood superlevel
 set {x : log g_n(x) > -p} of :class:`~.sets.LikelihoodFamily`, or a fixed ``region`` (any

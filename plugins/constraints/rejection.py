@@ -1,6 +1,6 @@
 """The indicator constraint realised exactly by rejection (plugin ``rejection``): K^_n itself.
 
-DESIGN.md sections 1-2. For each particle, the whole path from x_{n-1}^i over [t_{n-1}, t_n] is
+docs/method.md#rejection. For each particle, the whole path from x_{n-1}^i over [t_{n-1}, t_n] is
 redrawn through the kernel until its end point lies in C_n, so the accepted end point has law
 
     K^_n(x', dx) = 1_{C_n}(x) K_n(x', dx) / K_n(x', C_n).

@@ -1,4 +1,4 @@
-"""Constraint sets C_n, separate from the plugins that enforce them (DESIGN.md section 2).
+"""Constraint sets C_n, separate from the plugins that enforce them (docs/method.md#constraint-sets).
 
 Every set is written as a sublevel set of a level function,
 

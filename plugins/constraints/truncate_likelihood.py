@@ -1,7 +1,7 @@
 """Likelihood truncation (plugin ``truncate_likelihood``): the earlier scheme the CPF is contrasted with.
 
 The kernel is unchanged (K_n) and the weights become g_n 1_{C_n}: log_weight_mask returns 0 for a
-particle in C_n and -inf outside (DESIGN.md section 1). This is a different filter from the CPF,
+particle in C_n and -inf outside (docs/method.md#truncated-likelihood). This is a different filter from the CPF,
 which constrains the dynamics and keeps the weights g_n; it is named distinctly in outputs. When
 no particle is in C_n the filter records a weight collapse (``failed``). The prior is pi_0 unless
 ``prior_side`` or ``prior_box`` is given.

@@ -8,7 +8,7 @@ ensemble estimate of the innovation covariance.
 
 Every function returns the analysis ensemble (N, d) (a new array) and the Gaussian innovation
 log-likelihood log N(z; ybar, S), this step's increment of the log marginal likelihood estimate
-(DESIGN.md section 1: the normalised density, comparable with the Kalman filter's).
+(docs/method.md#ensemble-filters: the normalised density, comparable with the Kalman filter's).
 """
 
 from __future__ import annotations

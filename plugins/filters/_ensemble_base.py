@@ -7,7 +7,7 @@ kernel). ``update`` drops the NaN components of z (the rows of H and the rows an
 runs the subclass's analysis, then inflates the analysis anomalies by ``infl`` and, with ``rot``,
 applies a random mean-preserving rotation to them. Estimates are the ensemble mean and the sample
 covariance (ddof = 1); ``log_likelihood`` is the analysis's Gaussian innovation likelihood
-log N(z; mean(H E), cov(H E) + R) (DESIGN.md section 1).
+log N(z; mean(H E), cov(H E) + R) (docs/method.md#ensemble-filters).
 """
 
 from __future__ import annotations

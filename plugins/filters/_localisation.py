@@ -1,6 +1,6 @@
 """Localisation for the LETKF: Gaspari-Cohn taper, grid distances, local observation sets.
 
-Geometry (DESIGN.md section 3): a model declares ``geometry`` (``("ring", n)`` for a periodic grid of
+Geometry (docs/method.md#ensemble-filters): a model declares ``geometry`` (``("ring", n)`` for a periodic grid of
 n points such as Lorenz-96, ``("line", n)`` for a non-periodic one) and ``obs_positions`` (d_y,),
 the grid position of each observed component as a float. State component i sits at position i.
 

@@ -1,4 +1,4 @@
-"""The auxiliary particle filter (Pitt & Shephard) for continuous-discrete models (DESIGN.md section 2).
+"""The auxiliary particle filter (Pitt & Shephard) for continuous-discrete models (docs/method.md#auxiliary-pf).
 
 One cycle, from particles x_{n-1}^i with normalised weights w_{n-1}^i (uniform after the previous
 step's first stage unless the second-stage weights are uneven):

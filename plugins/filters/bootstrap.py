@@ -1,7 +1,7 @@
 """The bootstrap particle filter, and ``constrained``: the same filter with the barrier constraint.
 
 Propagate through K_n (or K^_n with a constraint), weight by g_n in log space, resample when
-ESS / N < ess_threshold (DESIGN.md section 1). The CPF is not a copy of the PF: it is
+ESS / N < ess_threshold (docs/method.md#continuous-discrete-model). The CPF is not a copy of the PF: it is
 ``make_filter("bootstrap", model, constraint="barrier")``.
 """
 

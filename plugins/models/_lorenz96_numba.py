@@ -1,4 +1,4 @@
-"""Fused numba kernels for stochastic Lorenz-96 (DESIGN.md sections 2 and 7).
+"""Fused numba kernels for stochastic Lorenz-96 (docs/method.md#lorenz96, docs/performance.md#speed).
 
 One call advances every particle over a whole observation window. Particles are processed one by
 one with their state in a padded buffer (two halo cells on the left, one on the right), so the
@@ -64,7 +64,7 @@ def draw_normals(n, rng):
     return s
 
 
-# -- the barrier constraint (DESIGN.md section 2), fused ------------------------------------------
+# -- the barrier constraint (docs/method.md#barrier), fused ------------------------------------------
 @njit(cache=True)
 def _expit(z):
     if z >= 0.0:

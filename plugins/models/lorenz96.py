@@ -1,4 +1,4 @@
-"""Stochastic Lorenz-96 with partial, noisy linear observations (DESIGN.md section 2).
+"""Stochastic Lorenz-96 with partial, noisy linear observations (docs/method.md#lorenz96).
 
     dX_i = [X_{i-1} (X_{i+1} - X_{i-2}) - X_i + F] dt + sigma_x dW_i,   i = 1..d_x (periodic)
     y_n  = H X(t_n) + U_n,  U_n ~ N(0, sigma_y^2 I),  H = rows m_1..m_{d_y} of (I + V), V_ij ~ N(0, sigma_v^2)
@@ -74,7 +74,7 @@ def resolve_precision(precision: str, H: np.ndarray) -> str:
 
 
 class Lorenz96(SDEModel):
-    """The stochastic Lorenz-96 model; see the module docstring and DESIGN.md section 2."""
+    """The stochastic Lorenz-96 model; see the module docstring and docs/method.md#lorenz96."""
 
     name = "lorenz96"
     noise_type = "scalar"
@@ -172,8 +172,8 @@ class Lorenz96(SDEModel):
         }
 
     def _spin_up(self, spinup: float, gen: np.random.Generator) -> np.ndarray:
-        """U(0,1)^d_x integrated for ``spinup`` time units with the model's scheme (DESIGN.md s. 6),
-        stopped at a uniformly drawn step of the second half (DESIGN.md section 2)."""
+        """U(0,1)^d_x integrated for ``spinup`` time units with the model's scheme (docs/architecture.md#public-api),
+        stopped at a uniformly drawn step of the second half (docs/method.md#lorenz96)."""
         total = self.n_steps(0.0, spinup)
         stop = int(gen.integers(total // 2, total + 1))
         x = gen.uniform(0.0, 1.0, size=(1, self.d_x))
@@ -274,7 +274,7 @@ class Lorenz96EulerMaruyama:
 
         Drift a(x) + mu sigma_x^2 zeta_t(x) H^T diag(w) (c(t) - H x), zeta_t = expit(k (J_t - p)),
         J_t = 1/2 sum_o w_o (c(t) - H x)_o^2, c(t) moving linearly from ``c_start`` at t0 to
-        ``c_end`` at t1 (evaluated at the left end of each step); DESIGN.md section 2.
+        ``c_end`` at t1 (evaluated at the left end of each step); docs/method.md#barrier.
         ``H`` (d_o, d_x), ``w`` (d_o,) the diagonal of R_oo^{-1}. Returns the states at t1.
         A dense H runs step-major with two BLAS products per step; an H with < 10% nonzeros (e.g.
         the selection rows of the barrier's ``h_drop`` option) runs the O(nnz) CSR kernel.

@@ -1,4 +1,4 @@
-"""Euler-Maruyama for any model (DESIGN.md section 1), vectorised over particles.
+"""Euler-Maruyama for any model (docs/method.md#continuous-discrete-model), vectorised over particles.
 
     X_{j+1} = X_j + h [a(X_j, t_j) + u(X_j, t_j)] + sqrt(h) s(X_j, t_j) Z_j,   Z_j ~ N(0, I_{d_w})
 

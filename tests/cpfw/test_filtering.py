@@ -1,4 +1,4 @@
-"""FilterBase: observations in, the results Dataset out (DESIGN.md sections 3-4)."""
+"""FilterBase: observations in, the results Dataset out (docs/architecture.md#results)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The barrier plugin: drift formula, mass moved into C_n, bad input (DESIGN.md section 2)."""
+"""The barrier plugin: drift formula, mass moved into C_n, bad input (docs/method.md#barrier)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The seed paper's claim at d_x = 50: the bootstrap PF loses track, the barrier CPF does not.
 
-Lorenz-96 with the paper's settings (DESIGN.md section 2), N = 100, d_x = 50 (d_y = 30), M = 100;
+Lorenz-96 with the paper's settings (docs/method.md#lorenz96), N = 100, d_x = 50 (d_y = 30), M = 100;
 3 independent runs, each with a new model (H, observed indices, spun-up truth) and new data, both
 filters on the same data. The barrier uses the defaults mu = 50, k = 100 and p = 8 (the seed
 text; the authors' code uses p = 4, which gives similar errors, see the example). Note that with

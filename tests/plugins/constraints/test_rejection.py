@@ -1,4 +1,4 @@
-"""The rejection plugin: the exact K^_n (DESIGN.md sections 1-2)."""
+"""The rejection plugin: the exact K^_n (docs/method.md#rejection)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The auxiliary PF (DESIGN.md section 2) against the Kalman filter and its own definition.
+"""The auxiliary PF (docs/method.md#auxiliary-pf) against the Kalman filter and its own definition.
 
 Same reference and Monte Carlo bounds as tests/cpfw/test_particle.py: filterpy's KalmanFilter on
 linear_gaussian (d_x = 4, d_y = 2, exact_linear kernel), per-point standard errors
@@ -85,7 +85,7 @@ def test_apf_likelihood_is_unbiased():
 
 
 def test_one_cycle_follows_the_definition(lg):
-    """Steps 1-5 of DESIGN.md section 2, replayed with the same random stream."""
+    """Steps 1-5 of docs/method.md#auxiliary-pf, replayed with the same random stream."""
     model, ys, _ = lg
     pf = AuxiliaryPF(model, N=200, rng=3)
     pf.predict(ys[0])
