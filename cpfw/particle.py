@@ -7,7 +7,7 @@ estimate, weight collapse as a recorded state, and the ``constraint=`` plumbing.
 constraint, which turns the kernel into K^_n and may replace the prior by pi^_0. The auxiliary PF
 (plugin ``auxiliary``) subclasses it and reuses its moves, weighting and bookkeeping.
 
-One observation cycle of the bootstrap PF (docs/method.md#continuous-discrete-model), with w_{n-1} the normalised weights:
+One observation cycle of the bootstrap PF (docs/method.md#continuous-discrete-model), with w_{n-1} the normalised weights::
 
     predict:  x_n^i ~ K_n(x_{n-1}^i, .)           (or K^_n with a constraint; Window carries y_{n-1}, y_n)
     update:   log w_n^i = log w_{n-1}^i + log g_n(x_n^i) [+ proposal / truncation terms] - log Z_n

@@ -1,16 +1,25 @@
-"""Register a model plugin at run time and filter it with the built-in particle filter.
+"""
+A user-defined SDE
+==================
+
+A model written by the user: a stochastic double well, dX = (X - X^3) dt + sigma dW, observed
+through y = X + U, filtered with the built-in bootstrap PF.
+
+.. code-block:: text
 
     python examples/custom_model_plugin.py [--quick] [--out double_well.png]
 
-The model is a stochastic double well, dX = (X - X^3) dt + sigma dW, observed through y = X + U.
-It subclasses cpfw.model.SDEModel (times, step h and the Gaussian observation model come from
-there), is registered with ``cpfw.register`` exactly as a third-party module would be through the
-``cpfw`` entry-point group, and is then used by name.
+The model subclasses :class:`cpfw.model.SDEModel` (observation times, the step h and the Gaussian
+observation model come from there) and supplies the drift, the diffusion, the prior and the
+initial truth. It is registered with ``cpfw.register`` exactly as a third-party module would be
+through the ``cpfw`` entry-point group (see the plugin author's guide), and then used by name.
+``--quick`` (or ``CPFW_EXAMPLES_FAST=1``) runs 20 observations with 200 particles.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 
 import matplotlib
 
@@ -21,6 +30,9 @@ import numpy as np  # noqa: E402
 import cpfw  # noqa: E402
 from cpfw.model import SDEModel, observation_times  # noqa: E402
 from cpfw.validation import check_positive  # noqa: E402
+
+#: the docs gallery and the tests run the fast mode
+FAST = os.environ.get("CPFW_EXAMPLES_FAST") == "1"
 
 
 class DoubleWell(SDEModel):
@@ -71,14 +83,15 @@ class DoubleWellPlugin:
 def main(argv=None) -> float:
     ap = argparse.ArgumentParser(description="custom model plugin example")
     ap.add_argument("--quick", action="store_true", help="a short run (used by the tests)")
-    ap.add_argument("--out", default="double_well.png")
+    ap.add_argument("--out", default=None, help="figure path (default double_well.png)")
     args = ap.parse_args(argv)
+    quick = args.quick or FAST
     plugin = DoubleWellPlugin()
     cpfw.register(plugin)
     try:
-        model = cpfw.make_model("double_well", n_obs=20 if args.quick else 100, rng=0)
+        model = cpfw.make_model("double_well", n_obs=20 if quick else 100, rng=0)
         data = cpfw.simulate(model, rng=1)
-        pf = cpfw.make_filter("bootstrap", model, N=200 if args.quick else 1000, rng=2)
+        pf = cpfw.make_filter("bootstrap", model, N=200 if quick else 1000, rng=2)
         out = pf.batch_filter(data["y"])
     finally:
         cpfw.unregister(plugin)
@@ -97,8 +110,11 @@ def main(argv=None) -> float:
     )
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
-    fig.savefig(args.out, dpi=110)
-    print(f"wrote {args.out}")
+    path = args.out or (None if FAST else "double_well.png")
+    if path:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        print(f"wrote {path}")
     return float(err.mean())
 
 

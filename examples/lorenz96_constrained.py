@@ -1,20 +1,29 @@
-"""The CPF paper's Lorenz-96 experiment at one dimension: bootstrap PF, APF and barrier CPF.
+"""
+The constrained PF on Lorenz-96
+===============================
+
+The CPF paper's Lorenz-96 experiment at one dimension: the bootstrap PF, the auxiliary PF and the
+barrier CPF on the same data.
+
+.. code-block:: text
 
     python examples/lorenz96_constrained.py [--d-x 50] [--N 100] [--runs 3] [--quick]
                                             [--p 8 4] [--out lorenz96_constrained.png]
 
 Each run draws a new model (H, observed indices, spun-up truth) and new data; every filter of a
-run sees the same data (docs/method.md#lorenz96: sigma_x^2 = sigma_y^2 = 1/2, h = 1e-3, observations
-every 0.1, d_y = 3 d_x / 5, T = 10). Printed: the NMSE of each filter per run, and how often the
-true state lies in C_n = {||y_n - H x||^2 / (2 sigma_y^2) < p} (for d_y = 30 it almost never
-does: P(chi^2_30 < 2p) = 0.017 at p = 8). The barrier CPF is run for every p given (default 8, the
-seed text, and 4, the authors' code). The figure shows truth and filter means of run 0 for four
-state components (two observed, two not). ``--quick`` is a small fast setting for the tests.
+run sees the same data (docs/method.md#lorenz96: sigma_x^2 = sigma_y^2 = 1/2, h = 1e-3,
+observations every 0.1, d_y = 3 d_x / 5, T = 10). Printed: the NMSE of each filter per run, and
+how often the true state lies in C_n = {||y_n - H x||^2 / (2 sigma_y^2) < p} (for d_y = 30 it
+almost never does: P(chi^2_30 < 2p) = 0.017 at p = 8). The barrier CPF is run for every p given
+(default 8, the seed text, and 4, the authors' code). The figure shows truth and filter means of
+run 0 for four state components (two observed, two not). ``--quick`` (or
+``CPFW_EXAMPLES_FAST=1``) is a small fast setting: d_x = 20, 30 observations, one run.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 
 import matplotlib
 
@@ -23,6 +32,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import cpfw  # noqa: E402
+
+#: the docs gallery and the tests run the fast mode
+FAST = os.environ.get("CPFW_EXAMPLES_FAST") == "1"
 
 
 def filters(p_values) -> dict[str, tuple[str, dict]]:
@@ -37,7 +49,7 @@ def filters(p_values) -> dict[str, tuple[str, dict]]:
 
 
 def main(argv=None) -> dict[str, float]:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description="The constrained PF on Lorenz-96")
     ap.add_argument("--d-x", type=int, default=50)
     ap.add_argument("--N", type=int, default=100)
     ap.add_argument("--runs", type=int, default=3)
@@ -45,9 +57,9 @@ def main(argv=None) -> dict[str, float]:
     ap.add_argument("--p", type=float, nargs="+", default=[8.0, 4.0])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="d_x = 20, 30 observations, 1 run")
-    ap.add_argument("--out", default="lorenz96_constrained.png")
+    ap.add_argument("--out", default=None, help="figure path (default lorenz96_constrained.png)")
     args = ap.parse_args(argv)
-    if args.quick:
+    if args.quick or FAST:
         args.d_x, args.n_obs, args.runs = 20, 30, 1
     specs = filters(args.p)
     if "APF" not in specs:
@@ -79,12 +91,15 @@ def main(argv=None) -> dict[str, float]:
     print("mean NMSE over runs:")
     for k, v in nmse.items():
         print(f"  {k:22s} {np.mean(v):.3f} +- {np.std(v):.3f}")
-    plot(*first, args.out)
-    print(f"figure: {args.out}")
+    out = args.out or (None if FAST else "lorenz96_constrained.png")
+    plot(*first, out)
+    if out:
+        print(f"figure: {out}")
     return {k: float(np.mean(v)) for k, v in nmse.items()}
 
 
-def plot(model, data, means, path: str) -> None:
+def plot(model, data, means, path: str | None) -> None:
+    """Truth and filter means of four components; saved to ``path`` (None: left open)."""
     obs = list(model.observed)
     unobs = [i for i in range(model.d_x) if i not in set(obs)]
     comps = [obs[0], obs[len(obs) // 2], unobs[0], unobs[len(unobs) // 2]]
@@ -102,8 +117,9 @@ def plot(model, data, means, path: str) -> None:
     axes[-1].set_xlabel("time")
     fig.suptitle(f"Lorenz-96, d_x = {model.d_x}: truth and filter means (run 0)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    if path:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
 
 
 if __name__ == "__main__":

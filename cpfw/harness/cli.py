@@ -1,4 +1,4 @@
-"""The harness commands of ``cpfw`` (added to :mod:`cpfw.cli` through ``_EXTRA_COMMANDS``).
+"""The harness commands of ``cpfw`` (added to :mod:`cpfw.cli` through ``_EXTRA_COMMANDS``)::
 
     cpfw run spec.toml --out DIR [--executor processes|serial|dask] [--scheduler ADDR]
                                  [--workers N] [--quiet] [--retry-failed]

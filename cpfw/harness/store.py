@@ -1,4 +1,4 @@
-"""The output directory of an experiment (docs/architecture.md#storage).
+"""The output directory of an experiment (docs/architecture.md#storage)::
 
     DIR/spec.json        the spec (JSON), its hash and the cpfw version; a rerun must match it
     DIR/cells/*.nc       one small netCDF file per finished cell (written to a temp name, renamed)
@@ -137,7 +137,7 @@ _ATTRS = {
 
 
 def assemble(spec: Spec, cells: Mapping[CellKey, xr.Dataset]) -> xr.Dataset:
-    """The results Dataset over (filter, run, *sweep dims[, time]) from every cell's metrics.
+    """The results Dataset over ``(filter, run, *sweep dims[, time])`` from every cell's metrics.
 
     A filter that does not sweep a filter-parameter dim of another filter is broadcast along it
     (its numbers do not depend on that dim).

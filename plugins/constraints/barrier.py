@@ -105,7 +105,7 @@ class Barrier(ConstraintBase):
     fused : bool
         Use a kernel's fused ``propagate_barrier`` when it has one (default True).
     h_drop : float >= 0
-        Off by default (0: exact). Entries |H_ij| <= h_drop are dropped from H *in the barrier
+        Off by default (0: exact). Entries ``|H_ij| <= h_drop`` are dropped from H *in the barrier
         drift only* (the sets' membership, the ``inside`` figure and the weights keep the exact H).
         An explicit approximation of the constrained model for speed: with the paper's
         H = rows of (I + V), sigma_v = 5e-4, h_drop = 0.01 leaves the selection rows, and the fused
@@ -116,12 +116,12 @@ class Barrier(ConstraintBase):
         step. "mixed": H = D + E, D the largest entry of each row (kept exact: O(d_y) gathers and
         scatters in double), E the rest, whose products E x and E^T R run in float32 (twice the
         GEMM throughput); everything else stays double. The float32 error in r = c - H x is at
-        most (d_x + 2) eps_32 (|E| |x|)_o, eps_32 = 2^-24, likewise (d_y + 2) eps_32 (|E|^T |R|)
-        in the drift: for the paper's H = rows of (I + V), sigma_v = 5e-4 (|E x| ~ 0.05) about
+        most ``(d_x + 2) eps_32 (|E| |x|)_o``, eps_32 = 2^-24, likewise ``(d_y + 2) eps_32 (|E|^T |R|)``
+        in the drift: for the paper's H = rows of (I + V), sigma_v = 5e-4 (``|E x|`` ~ 0.05) about
         1e-8 typically and 1e-5 at worst in r, far below the Euler-Maruyama error and below the
         spread the stiff switch (k = 100, mu = 50) already gives any two orderings of the double
         sums (~2e-4 on paths). "auto": mixed when every row has a dominant entry,
-        max|E| <= 1e-2 min|D| (true for that H), and H has at least 45,000 entries (d_x >= 275
+        ``max|E| <= 1e-2 min|D|`` (true for that H), and H has at least 45,000 entries (d_x >= 275
         for the paper's d_y = 3 d_x / 5), where mixed is the faster; else double.
     """
 

@@ -19,7 +19,7 @@ class BootstrapPF(ParticleFilter):
 
 
 def constrained(model, *, mu: float = 50.0, k: float = 100.0, p: float = 8.0, **params):
-    """The CPF preset: exactly BootstrapPF(model, constraint=Barrier(mu=mu, k=k, p=p), **params)."""
+    """The CPF preset: exactly ``BootstrapPF(model, constraint=Barrier(mu=mu, k=k, p=p), **params)``."""
     if "constraint" in params:
         from cpfw.errors import ParameterError
 

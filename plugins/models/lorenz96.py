@@ -36,7 +36,7 @@ def l96_drift(x: np.ndarray, F: float) -> np.ndarray:
 
 
 def split_dominant(H: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-    """H = D + E with D the largest |H_oj| of each row o (the selection of H = rows of I + V).
+    """H = D + E with D the largest ``|H_oj|`` of each row o (the selection of H = rows of I + V).
 
     Returns ``col`` (d_o,) int64, ``dval`` (d_o,) = H[o, col[o]], ``E`` (d_o, d_x) = H with those
     entries zeroed, and ``dominant``: every row has such an entry, max|E| <= DOMINANCE min|D|
