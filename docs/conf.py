@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 
 # The gallery runs every example in its fast mode, headless, one BLAS thread (before numpy).
@@ -12,9 +11,8 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))  # cpfw importable from a plain checkout too
 
-import cpfw  # noqa: E402
+import cpfw  # noqa: E402  (the installed package: pip install -e ".[docs]")
 
 project = "cpfw"
 author = "cpfw developers"
