@@ -92,7 +92,8 @@ def main(argv=None):
         ax.plot(res["time"], rmse.sel(filter=f), label=str(f))
     ax.axhline(0.3, color="k", ls=":", label="raw observations (sigma_y)")
     ax.set(xlabel="time", ylabel="RMSE", title="example_ou, filtered with the plugin's scheme")
-    ax.legend(fontsize=8, ncol=3)
+    ax.set_ylim(0, max(0.45, 1.3 * float(rmse.max())))  # room for the legend
+    ax.legend(fontsize=8, ncol=3, loc="upper right")
     fig.tight_layout()
     path = args.out or (None if FAST else "third_party_plugin.png")
     if path:
