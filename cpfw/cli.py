@@ -3,6 +3,7 @@
     cpfw plugins [--long]
     cpfw simulate --model lorenz96 --param d_x=100 --seed 0 --out data.nc
     cpfw [--debug] run spec.toml --out DIR
+    cpfw new plugin NAME [--out DIR]
 
 Every failure prints one line to stderr, ``cpfw: error: ...`` (the traceback too with ``--debug``),
 and exits with a documented status (docs/architecture.md#failures):
@@ -225,6 +226,15 @@ def _one_line(text: str) -> str:
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
     """A warning as one line on stderr (no source line), so output stays one line per event."""
     print(f"cpfw: warning: {_one_line(f'{category.__name__}: {message}')}", file=sys.stderr)
+
+
+def _add_new_command(sub) -> None:  # cpfw new plugin NAME (cpfw.scaffold)
+    from .scaffold import add_commands
+
+    add_commands(sub)
+
+
+_EXTRA_COMMANDS.append(_add_new_command)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,4 +1,4 @@
-"""The comparison harness: filters compared on identical data over sweeps (DESIGN.md sections 4-5).
+"""The comparison harness: filters compared on identical data over sweeps (docs/architecture.md#running-at-scale).
 
     import cpfw
     res = cpfw.compare("spec.toml", out="results/")          # processes (default), serial or dask
@@ -203,7 +203,7 @@ def compare(
         ``crps_time``, ``coverage`` (``level``), ``rank_hist`` (``pit_bin``),
         ``log_likelihood`` and ``compile_time`` (docs/method.md#calibration-scores); the filter
         coordinates ``plugin``, ``constraint``, ``N``, ``kernel``; the spec as the JSON
-        attributes ``spec`` and ``config`` (DESIGN.md section 4) and the provenance attributes
+        attributes ``spec`` and ``config`` (docs/architecture.md#results) and the provenance attributes
         of :mod:`cpfw.harness.provenance`.
     """
     spec = load_spec(spec)

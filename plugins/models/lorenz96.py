@@ -1,4 +1,4 @@
-"""Stochastic Lorenz-96 with partial, noisy linear observations (DESIGN.md section 2).
+"""Stochastic Lorenz-96 with partial, noisy linear observations (docs/method.md#lorenz96).
 
     dX_i = [X_{i-1} (X_{i+1} - X_{i-2}) - X_i + F] dt + sigma_x dW_i,   i = 1..d_x (periodic)
     y_n  = H X(t_n) + U_n,  U_n ~ N(0, sigma_y^2 I),  H = rows m_1..m_{d_y} of (I + V), V_ij ~ N(0, sigma_v^2)
@@ -46,7 +46,7 @@ def l96_drift(x: np.ndarray, F: float) -> np.ndarray:
 
 
 def split_dominant(H: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-    """H = D + E with D the largest |H_oj| of each row o (the selection of H = rows of I + V).
+    """H = D + E with D the largest ``|H_oj|`` of each row o (the selection of H = rows of I + V).
 
     Returns ``col`` (d_o,) int64, ``dval`` (d_o,) = H[o, col[o]], ``E`` (d_o, d_x) = H with those
     entries zeroed, and ``dominant``: every row has such an entry, max|E| <= DOMINANCE min|D|
@@ -89,7 +89,7 @@ def check_window_steps_spinup(spinup: float, h: float) -> None:
 
 
 class Lorenz96(SDEModel):
-    """The stochastic Lorenz-96 model; see the module docstring and DESIGN.md section 2.
+    """The stochastic Lorenz-96 model; see the module docstring and docs/method.md#lorenz96.
 
     Parameters
     ----------
@@ -245,8 +245,8 @@ class Lorenz96(SDEModel):
             self.params.update(obs_noise=obs_noise, nu=float(nu))
 
     def _spin_up(self, spinup: float, gen: np.random.Generator) -> np.ndarray:
-        """U(0,1)^d_x integrated for ``spinup`` time units with the model's scheme (DESIGN.md s. 6),
-        stopped at a uniformly drawn step of the second half (DESIGN.md section 2)."""
+        """U(0,1)^d_x integrated for ``spinup`` time units with the model's scheme (docs/architecture.md#public-api),
+        stopped at a uniformly drawn step of the second half (docs/method.md#lorenz96)."""
         total = self.n_steps(0.0, spinup)
         stop = int(gen.integers(total // 2, total + 1))
         x = gen.uniform(0.0, 1.0, size=(1, self.d_x))
@@ -349,7 +349,7 @@ class Lorenz96EulerMaruyama:
 
         Drift a(x) + mu sigma_x^2 zeta_t(x) H^T diag(w) (c(t) - H x), zeta_t = expit(k (J_t - p)),
         J_t = 1/2 sum_o w_o (c(t) - H x)_o^2, c(t) moving linearly from ``c_start`` at t0 to
-        ``c_end`` at t1 (evaluated at the left end of each step); DESIGN.md section 2.
+        ``c_end`` at t1 (evaluated at the left end of each step); docs/method.md#barrier.
         ``H`` (d_o, d_x), ``w`` (d_o,) the diagonal of R_oo^{-1}. Returns the states at t1.
         A dense H runs step-major with two BLAS products per step; an H with < 10% nonzeros (e.g.
         the selection rows of the barrier's ``h_drop`` option) runs the O(nnz) CSR kernel.
