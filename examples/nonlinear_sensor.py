@@ -1,4 +1,10 @@
-"""A saturating sensor on Lorenz-96: the barrier CPF with a nonlinear observation mean m(x).
+"""
+A saturating sensor on Lorenz-96
+================================
+
+The barrier CPF with a nonlinear observation mean m(x).
+
+.. code-block:: text
 
     python examples/nonlinear_sensor.py [--d-x 40] [--N 100] [--n-obs 100] [--runs 3] [--quick]
 
