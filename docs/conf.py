@@ -60,7 +60,7 @@ sphinx_gallery_conf = {
     "examples_dirs": str(HERE.parent / "examples"),
     "gallery_dirs": "auto_examples",
     "filename_pattern": r"\.py$",  # run every example (in its fast mode, see above)
-    "ignore_pattern": r"cpfw_example_plugin|__init__\.py|nonlinear_sensor\.py",
+    "ignore_pattern": r"cpfw_example_plugin|__init__\.py",
     "within_subsection_order": "FileNameSortKey",
     "download_all_examples": False,
     "abort_on_example_error": True,
@@ -77,28 +77,3 @@ html_theme_options = {
     "show_toc_level": 2,
 }
 html_static_path: list[str] = []
-
-
-# -- docstrings that are not valid reST yet --------------------------------------------------------
-# A few docstrings of the merged code write plain-text formulas that docutils misreads (an emphasis
-# start-string, a |substitution|, indented continuation lines). Until they are rewritten, these
-# replacements make them build under -W; each entry names the object and the text it escapes.
-_DOCSTRING_FIXES = {
-    "cpfw.harness.scoring.cell_index": [
-        ("(filter, run, *sweep dims)", "(filter, run, \\*sweep dims)")
-    ],
-    "cpfw_plugins.schemes.milstein": [("max(1, |x_i|)", "max(1, \\|x_i\\|)")],
-    "cpfw_plugins.schemes.sra": [("              + s(t_j + dt)", "    ... + s(t_j + dt)")],
-    "cpfw.harness.tuning_cli": [
-        ("                        [--executor", "    cpfw tune spec.toml ... [--executor")
-    ],
-}
-
-
-def _fix_docstring(app, what, name, obj, options, lines):
-    for old, new in _DOCSTRING_FIXES.get(name, ()):
-        lines[:] = [line.replace(old, new) for line in lines]
-
-
-def setup(app):
-    app.connect("autodoc-process-docstring", _fix_docstring)

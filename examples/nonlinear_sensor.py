@@ -18,12 +18,14 @@ with its analytic Jacobian diag(1 - tanh^2(x_j / a)) on the observed rows. The l
 C_n = {x : ||y_n - m(x)||^2 / (2 sigma_y^2) < p} and the barrier drift -mu sigma_x^2 zeta grad J
 with grad J = -Jm(x)^T R^{-1} (c(t) - m(x)) (docs/method.md#nonlinear-observations). Each run
 draws a new truth (spun up) and new data; both filters see the same data. Printed: the NMSE of the
-bootstrap PF and of the barrier CPF per run. ``--quick`` is the small setting of the tests.
+bootstrap PF and of the barrier CPF per run. ``--quick`` (or ``CPFW_EXAMPLES_FAST=1``) is the small
+setting of the tests.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -79,7 +81,9 @@ def make_run(d_x: int, n_obs: int, seed: int):
 
 
 def main(argv=None) -> dict[str, list[float]]:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(
+        description="A saturating sensor on Lorenz-96 (barrier CPF vs bootstrap PF)"
+    )
     ap.add_argument("--d-x", type=int, default=40)
     ap.add_argument("--N", type=int, default=100)
     ap.add_argument("--n-obs", type=int, default=100)
@@ -88,7 +92,7 @@ def main(argv=None) -> dict[str, list[float]]:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="d_x = 20, 30 observations, 2 runs")
     args = ap.parse_args(argv)
-    if args.quick:
+    if args.quick or os.environ.get("CPFW_EXAMPLES_FAST") == "1":  # the docs gallery
         args.d_x, args.n_obs, args.runs = 20, 30, 2
     res: dict[str, list[float]] = {"bootstrap PF": [], "barrier CPF": []}
     print(

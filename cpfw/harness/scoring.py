@@ -46,7 +46,7 @@ _ATTRS = {
 
 
 def cell_index(spec: Any, key: Any) -> tuple:
-    """The index of cell ``key`` in a (filter, run, *sweep dims) array (slices where broadcast)."""
+    """The index of cell ``key`` in a ``(filter, run, *sweep dims)`` array (slices where broadcast)."""
     own = spec.filter_dims(key.label)
     idx: list = [list(spec.filters).index(key.label), key.run]
     for d in spec.dims:

@@ -1,5 +1,7 @@
 """The ``cpfw tune`` command (added to :mod:`cpfw.cli` through ``_EXTRA_COMMANDS``).
 
+.. code-block:: text
+
     cpfw tune spec.toml --out DIR [--storage URL] [--trials N]
                         [--executor processes|serial|dask] [--scheduler ADDR] [--workers N] [--quiet]
     cpfw tune erdogan2026-barrier [--quick] [--out DIR] ...

@@ -65,7 +65,7 @@ def draw_normals(n, rng):
     return s
 
 
-# -- the barrier constraint (DESIGN.md section 2), fused ------------------------------------------
+# -- the barrier constraint (docs/method.md#barrier), fused -----------------------------------------
 @njit_cached
 def _expit(z):
     if z >= 0.0:

@@ -7,7 +7,7 @@ s_i = s_i(x_i, t) (the condition under which no Levy areas are needed), step dt 
 
 dW ~ N(0, dt I) (Kloeden & Platen 1992, section 10.3). The derivative ds_i/dx_i is the model's
 ``diffusion_dx(x, t)`` (N, d_x) when it has one; otherwise a central finite difference of s_i in
-x_i (step eps^(1/3) max(1, |x_i|)), announced by a :class:`MilsteinFiniteDifferenceWarning` when
+x_i (step eps^(1/3) max(1, abs(x_i))), announced by a :class:`MilsteinFiniteDifferenceWarning` when
 the kernel is made. For additive noise the correction vanishes and the scheme is Euler-Maruyama
 (strong order 1 for additive noise). General (non-diagonal) multiplicative noise is refused.
 """

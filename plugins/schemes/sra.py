@@ -4,6 +4,8 @@ docs/method.md#sde-schemes. A. Roessler, "Runge-Kutta methods for the strong app
 solutions of stochastic differential equations", SIAM J. Numer. Anal. 48(3), 922-952 (2010): the
 two-stage, derivative-free stochastic Runge-Kutta method SRA1 for dX = f(X, t) dt + s(t) dW,
 
+.. code-block:: text
+
     H   = X_j + (3/4) dt f(X_j, t_j) + (3/2) s(t_j + dt) dZ / dt
     X_{j+1} = X_j + dt [ f(X_j, t_j) / 3 + 2 f(H, t_j + 3 dt / 4) / 3 ]
               + s(t_j + dt) (dW - dZ / dt) + s(t_j) dZ / dt
