@@ -17,12 +17,13 @@ from cpfw import hookimpl
 from cpfw.protocols import ExtraDrift, Model, PluginSpec
 
 from ._noise import check_noise
+from ._onestep import OneStepScheme
 from .euler_maruyama import apply_diffusion
 
 __all__ = ["Heun"]
 
 
-class Heun:
+class Heun(OneStepScheme):
     """Stochastic Heun kernel (additive noise); see the module docstring."""
 
     name = "heun"
@@ -51,30 +52,6 @@ class Heun:
         noise = 0.0 if dW is None else apply_diffusion(m, m.diffusion(x, t), dW)
         pred = x + dt * f1 + noise
         return x + 0.5 * dt * (f1 + self._f(pred, t + dt, extra_drift)) + noise
-
-    def propagate(
-        self,
-        x: np.ndarray,
-        t0: float,
-        t1: float,
-        rng: np.random.Generator,
-        *,
-        extra_drift: ExtraDrift | None = None,
-        noise: bool = True,
-    ) -> np.ndarray:
-        m = self.model
-        J = m.n_steps(t0, t1)
-        dt = (t1 - t0) / J
-        out = np.array(x, dtype=np.float64, order="C", copy=True)
-        z = np.empty((out.shape[0], m.d_w))
-        sq = np.sqrt(dt)
-        for j in range(J):
-            dW = None
-            if noise:
-                rng.standard_normal(out=z)
-                dW = sq * z
-            out = self.step(out, t0 + j * dt, dt, dW, extra_drift)
-        return out
 
 
 @hookimpl

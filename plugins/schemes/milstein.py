@@ -22,6 +22,7 @@ from cpfw import hookimpl
 from cpfw.protocols import ExtraDrift, Model, PluginSpec
 
 from ._noise import check_noise
+from ._onestep import OneStepScheme
 
 __all__ = ["Milstein", "MilsteinFiniteDifferenceWarning"]
 
@@ -37,7 +38,7 @@ def _analytic_dx(model: Model):
     return fn
 
 
-class Milstein:
+class Milstein(OneStepScheme):
     """Milstein kernel; see the module docstring. ``noise_types``: additive, diagonal."""
 
     name = "milstein"
@@ -90,30 +91,6 @@ class Milstein:
 
             return out + apply_diffusion(m, s, dW)
         out += s * dW + 0.5 * s * self.diffusion_dx(x, t) * (dW * dW - dt)
-        return out
-
-    def propagate(
-        self,
-        x: np.ndarray,
-        t0: float,
-        t1: float,
-        rng: np.random.Generator,
-        *,
-        extra_drift: ExtraDrift | None = None,
-        noise: bool = True,
-    ) -> np.ndarray:
-        m = self.model
-        J = m.n_steps(t0, t1)
-        dt = (t1 - t0) / J
-        out = np.array(x, dtype=np.float64, order="C", copy=True)
-        z = np.empty((out.shape[0], m.d_w))
-        sq = np.sqrt(dt)
-        for j in range(J):
-            dW = None
-            if noise:
-                rng.standard_normal(out=z)
-                dW = sq * z
-            out = self.step(out, t0 + j * dt, dt, dW, extra_drift)
         return out
 
 

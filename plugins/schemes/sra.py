@@ -24,6 +24,7 @@ import numpy as np
 
 from cpfw import hookimpl
 from cpfw.protocols import ExtraDrift, Model, PluginSpec
+from cpfw.validation import check_states, check_window
 
 from ._noise import check_noise
 from .euler_maruyama import apply_diffusion
@@ -94,6 +95,8 @@ class SRA1:
         noise: bool = True,
     ) -> np.ndarray:
         m = self.model
+        x = check_states("x", x, m.d_x)
+        t0, t1 = check_window(t0, t1)
         J = m.n_steps(t0, t1)
         dt = (t1 - t0) / J
         out = np.array(x, dtype=np.float64, order="C", copy=True)

@@ -205,10 +205,19 @@ def test_ensemble_filters_keep_constraints_on_the_dynamics(model):
     assert f.constraint.name == "barrier"
 
 
-@pytest.mark.parametrize("kernel", ["euler_maruyama", "rk4"])
+SCHEMES = sorted(e.name for e in cpfw.plugins()["schemes"])
+
+
+@pytest.mark.parametrize("kernel", SCHEMES)
 def test_kernels_check_shape_and_window(model, kernel):
+    """Every registered scheme that integrates the model checks x and the window (the class)."""
     rng = np.random.default_rng(0)
-    k = cpfw.make_kernel(kernel, model)
+    try:
+        k = cpfw.make_kernel(kernel, model)
+    except cpfw.ParameterError as exc:  # a scheme for another class of model (exact_linear)
+        assert exc.parameter in ("scheme", "model"), exc
+        assert kernel == "exact_linear"
+        return
     raises_naming("x", k.propagate, np.zeros((3, 5)), 0.0, 0.1, rng)
     raises_naming("x", k.propagate, [["a"] * 8], 0.0, 0.1, rng)
     raises_naming("t1", k.propagate, np.zeros((3, 8)), 0.1, 0.0, rng)
