@@ -23,11 +23,6 @@ import numpy as np  # noqa: E402
 
 import cpfw  # noqa: E402
 
-# The peer figure from the issue / docs/performance.md#speed, measured earlier on this kind of machine,
-# not by this script: DAPPER's PartFilt takes about 9.5x a fused numba kernel cycle at d_x = 400.
-DAPPER_PARTFILT_RATIO = 9.5
-
-
 class TimedKernel:
     """A kernel wrapper that adds the wall time of every ``propagate`` call to ``elapsed``."""
 
@@ -116,10 +111,6 @@ def main() -> None:
     print(
         f"d_x = {last['d_x']}: share outside the kernel {100 * last['share']:.1f}% "
         f"({verdict} the target <= 5%); cycle / kernel = {1 / (1 - last['share']):.3f}"
-    )
-    print(
-        f"reference (not measured here): DAPPER's PartFilt takes about {DAPPER_PARTFILT_RATIO}x a "
-        "fused numba kernel cycle at d_x = 400 (docs/performance.md#speed)"
     )
 
 
