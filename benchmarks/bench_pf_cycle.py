@@ -23,6 +23,7 @@ import numpy as np  # noqa: E402
 
 import cpfw  # noqa: E402
 
+
 class TimedKernel:
     """A kernel wrapper that adds the wall time of every ``propagate`` call to ``elapsed``."""
 
