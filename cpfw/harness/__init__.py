@@ -25,7 +25,7 @@ import xarray as xr
 
 from .._fileio import ensure_dir
 from ..errors import ParameterError, StorageWarning
-from .cells import CellKey, ensure_plugins, make_data, make_filter_for
+from .cells import CellKey, cell_cost, ensure_plugins, make_data, make_filter_for
 from .executors import EXECUTORS, run_cells
 from .lock import DirLock
 from .progress import Progress
@@ -224,6 +224,7 @@ def compare(
             outdir = prepare_dir(out, spec)
         progress = Progress(len(keys), quiet=quiet, stream=progress_stream or sys.stderr)
         cells, todo = _reusable_cells(spec, keys, outdir, retry_failed, progress)
+        todo.sort(key=lambda k: -cell_cost(spec, k))  # longest first: no idle worker at the end
         computed = failed = 0
         try:
             for key, ds in run_cells(

@@ -112,6 +112,30 @@ def make_data(spec: Spec, model_point: tuple[int, ...], run: int):
     return model, data
 
 
+def cell_cost(spec: Spec, key: CellKey) -> float:
+    """A relative cost estimate of cell ``key``: d_x N n_obs, times 3 for a constrained filter.
+
+    Used only to order the cells (longest first, so no worker idles at the end of a sweep); it
+    never changes a number, since every cell draws from its own keyed stream. Parameters that a
+    spec leaves to the plugin's defaults count as 100 (N, n_obs) or 1 (d_x).
+    """
+    _, model = spec.model_params(key.model_point)
+    cfg = spec.filter_params(key.label, key.filter_point)
+
+    def number(value, default: float) -> float:
+        return (
+            float(value)
+            if isinstance(value, int | float) and not isinstance(value, bool)
+            else default
+        )
+
+    d_x = number(model.get("d_x"), 1.0)
+    n_obs = number(model.get("n_obs"), 100.0)
+    n = number(cfg.get("N"), 100.0)
+    constrained = "constraint" in cfg or cfg.get("filter") == "constrained"
+    return d_x * n * n_obs * (3.0 if constrained else 1.0)
+
+
 def make_filter_for(spec: Spec, key: CellKey, model) -> Any:
     """The filter of cell ``key`` on ``model``: constraint built first, then the filter."""
     import cpfw

@@ -95,3 +95,25 @@ def test_adding_a_filter_changes_no_other_number(serial):
     assert not np.array_equal(
         res["nmse"].sel(filter="apf", N=10), res["nmse"].sel(filter="apf", N=20)
     )
+
+
+def test_cells_run_longest_first_and_order_changes_no_number(serial, monkeypatch):
+    """compare() hands the cells to the executor in descending cost (d_x N n_obs, x3 constrained),
+    so the biggest cells do not start last; the numbers are those of any other order."""
+    from cpfw.harness import executors
+    from cpfw.harness.cells import cell_cost
+
+    spec = load_spec(SPEC)
+    seen = []
+    real = executors.run_cells
+
+    def recording(spec_json, keys, *args, **kwargs):
+        seen.extend(keys)
+        return real(spec_json, list(reversed(keys)), *args, **kwargs)  # and run them reversed
+
+    monkeypatch.setattr(cpfw.harness, "run_cells", recording)
+    res = cpfw.compare(SPEC, executor="serial")
+    costs = [cell_cost(spec, k) for k in seen]
+    assert costs == sorted(costs, reverse=True) and costs[0] > costs[-1]
+    assert seen[0].label == "cpf" and seen[0].model_point == (1,)  # d_x = 12, constrained
+    assert_same_numbers(serial, res)
