@@ -17,7 +17,7 @@ from typing import Any
 
 from .errors import ParameterError, StorageError
 
-__all__ = ["storage_error", "write_atomic", "ensure_dir"]
+__all__ = ["os_error_reason", "storage_error", "write_atomic", "ensure_dir"]
 
 _WHAT = {
     errno.ENOSPC: ("no space left on device", "free some space and run again"),
@@ -32,6 +32,11 @@ _WHAT = {
 }
 
 
+def os_error_reason(exc: OSError) -> tuple[str, str]:
+    """(what went wrong, what to do) for an OSError, e.g. ("no space left on device", "free ...")."""
+    return _WHAT.get(exc.errno, (exc.strerror or str(exc) or type(exc).__name__, ""))
+
+
 def storage_error(exc: OSError, path: str | Path, note: str = "") -> StorageError:
     """A one-line :class:`StorageError` for ``exc`` raised while touching ``path``.
 
@@ -39,7 +44,7 @@ def storage_error(exc: OSError, path: str | Path, note: str = "") -> StorageErro
     """
     if isinstance(exc, StorageError):
         return exc
-    what, advice = _WHAT.get(exc.errno, (exc.strerror or str(exc) or type(exc).__name__, ""))
+    what, advice = os_error_reason(exc)
     advice = "; ".join(a for a in (advice, note) if a)
     err = StorageError(f"{what}: {path}" + (f" ({advice})" if advice else ""))
     err.errno = exc.errno

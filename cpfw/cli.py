@@ -18,7 +18,6 @@ and exits with a documented status (docs/architecture.md#failures):
 from __future__ import annotations
 
 import argparse
-import errno
 import json
 import sys
 import traceback
@@ -188,18 +187,12 @@ def build_parser() -> argparse.ArgumentParser:
 _EXTRA_COMMANDS: list = []
 
 
-def _os_error_line(exc: OSError, path: Any = None) -> str:
+def _os_error_line(exc: OSError) -> str:
     """One line for an OSError: what went wrong and the path (ENOSPC: "no space left on device")."""
-    where = getattr(exc, "filename", None) or path
-    if exc.errno == errno.ENOSPC:
-        reason = "no space left on device"
-    elif exc.errno == errno.EROFS:
-        reason = "read-only file system"
-    elif exc.errno in (errno.EACCES, errno.EPERM):
-        reason = "permission denied"
-    else:
-        reason = exc.strerror or str(exc) or type(exc).__name__
-    return f"{reason}: {where}" if where else reason
+    from ._fileio import os_error_reason, storage_error
+
+    where = getattr(exc, "filename", None)
+    return str(storage_error(exc, where)) if where else os_error_reason(exc)[0]
 
 
 def describe_failure(exc: BaseException) -> tuple[str, int]:
