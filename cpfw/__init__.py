@@ -20,6 +20,7 @@ from .errors import (
     CpfwError,
     DuplicatePluginError,
     LockedError,
+    MissingDependencyError,
     NumericalError,
     ParameterError,
     PluginError,
@@ -50,6 +51,7 @@ from .simulate import simulate
 __all__ = [
     "__version__",
     "CpfwError",
+    "MissingDependencyError",
     "ConstrainedKernel",
     "Constraint",
     "DuplicatePluginError",

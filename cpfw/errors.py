@@ -77,3 +77,10 @@ class LockedError(StorageError):
 
 class StorageWarning(UserWarning):
     """A stored file was not trusted (truncated, corrupt, or of another cell) and is recomputed."""
+
+
+class MissingDependencyError(CpfwError, ImportError):
+    """An optional dependency is not installed; the message names the pip extra that provides it.
+
+    The command line exits with status 1.
+    """

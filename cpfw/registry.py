@@ -25,6 +25,7 @@ from .errors import (
 )
 from .hookspecs import KINDS, PROJECT, CpfwSpecs
 from .protocols import PluginSpec
+from .references import resolve_references
 
 __all__ = ["Registry", "RegisteredPlugin", "get_registry", "register", "unregister", "plugins"]
 
@@ -153,6 +154,8 @@ class Registry:
         """Build the plugin ``name`` of ``kind`` through its factory, checking parameter names first."""
         plugin = self.get(kind, name)
         _check_params(plugin, params)
+        # "module:attribute" strings of callable parameters (docs/user-guide.md#spec-references)
+        params = resolve_references(plugin.factory, params)
         if accepted_parameters(plugin.factory) is not None:
             return plugin.factory(*args, **params)
         try:  # a factory taking **params forwards them: name a key nobody accepted

@@ -30,7 +30,7 @@ from .cells import CellKey, cell_cost, ensure_plugins, make_data, make_filter_fo
 from .executors import EXECUTORS, run_cells
 from .lock import DirLock
 from .progress import Progress
-from .provenance import provenance_attrs
+from .provenance import code_provenance, provenance_attrs
 from .spec import Spec, SpecError, load_spec
 from .store import (
     METRICS,
@@ -82,6 +82,9 @@ def validate(spec: Spec) -> None:
     sweep point and every filter configuration (run 0 streams), so a bad value fails at once with
     the key and line named. Also refused here: a ``plugins`` module that does not import, and
     ``particle_times`` beyond a model's n_obs."""
+    from ..references import add_search_path
+
+    add_search_path(spec.import_path())
     for name in spec.plugins:
         try:
             ensure_plugins([name])
@@ -256,6 +259,7 @@ def compare(
         results.attrs.update(
             provenance_attrs(executor, _workers_used(executor, max_workers, todo), threads)
         )
+        results.attrs.update(code_provenance(spec))
         if outdir is not None:
             write_atomic(outdir / "results.nc", results)
     last_summary.clear()

@@ -80,10 +80,13 @@ def score_stream(seed: int, key: CellKey) -> np.random.Generator:
 _IMPORTED: set[str] = set()
 
 
-def ensure_plugins(modules: list[str]) -> None:
-    """Import and register the spec's ``plugins`` modules once per process."""
+def ensure_plugins(modules: list[str], base_dir: str | None = None) -> None:
+    """Import and register the spec's ``plugins`` modules once per process, with ``base_dir``
+    (the spec's own directory) first on ``sys.path`` (docs/user-guide.md#spec-references)."""
+    from ..references import add_search_path
     from ..registry import get_registry
 
+    add_search_path(base_dir)
     for name in modules:
         if name in _IMPORTED:
             continue
@@ -205,7 +208,7 @@ def _run_cell(spec_json: str, key: CellKey) -> xr.Dataset:
     from ..metrics import nmse, rmse
 
     spec = _spec(spec_json)
-    ensure_plugins(spec.plugins)
+    ensure_plugins(spec.plugins, spec.import_path())
     keep = spec.output["keep"]
     t_start = time.perf_counter()
     try:

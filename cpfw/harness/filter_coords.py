@@ -12,7 +12,8 @@ each label is, so results can be selected and grouped by it (docs/architecture.m
 - ``N``: particles or members (the factory's default when the spec does not give it); left out
   when ``N`` is itself a sweep dim (then the dim says it);
 - ``kernel``: the SDE scheme: the filter's ``kernel``, else the model's ``scheme`` (its default
-  when not given).
+  when not given; for a model plugin without a ``scheme`` parameter the class attribute
+  ``scheme`` of its factory, else ``"model default"``: never the string ``"None"``).
 
 A parameter that is swept for one filter but not for another is shown as ``"swept"``.
 """
@@ -47,6 +48,17 @@ def _default(kind: str, name: str, param: str) -> Any:
     return p.default
 
 
+def _class_scheme(name: str) -> str:
+    """The ``scheme`` class attribute of model plugin ``name``'s factory, or "model default"."""
+    from ..registry import get_registry
+
+    try:
+        scheme = getattr(get_registry().get("models", name).factory, "scheme", None)
+    except Exception:  # unknown plugin: the scheme is not known
+        scheme = None
+    return scheme if isinstance(scheme, str) and scheme else "model default"
+
+
 def filter_coords(spec: Any) -> dict[str, tuple[str, np.ndarray, dict]]:
     """``{name: ("filter", values, attrs)}`` for :meth:`xarray.Dataset.assign_coords`."""
     labels = list(spec.filters)
@@ -55,6 +67,8 @@ def filter_coords(spec: Any) -> dict[str, tuple[str, np.ndarray, dict]]:
     model_scheme = spec.model.get("scheme")
     if model_scheme is None:
         model_scheme = _default("models", spec.model["name"], "scheme")
+    if not isinstance(model_scheme, str):
+        model_scheme = _class_scheme(spec.model["name"])
     for label in labels:
         cfg = spec.filters[label]
         plugin.append(str(cfg["filter"]))

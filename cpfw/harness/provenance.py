@@ -3,7 +3,10 @@
 :func:`provenance_attrs` gives global attributes (strings and ints, so they survive netCDF):
 ``cpfw_version``, ``git_commit`` (with ``-dirty`` when the checkout has uncommitted changes; only
 when cpfw is imported from a git checkout), ``python_version``, ``numpy_version``,
-``numba_version``, ``xarray_version``, ``platform``, ``cpu_count``, ``executor`` and ``workers``.
+``numba_version``, ``xarray_version``, ``platform``, ``cpu_count``, ``executor`` and ``workers``;
+:func:`code_provenance` adds ``code``: JSON naming, for every ``plugins`` module and every
+``"module:attribute"`` reference of the spec, the module's source file and its SHA-256, so a
+result says which version of the user's code made it (docs/user-guide.md#spec-references).
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
-__all__ = ["provenance_attrs", "git_commit", "executor_name"]
+__all__ = ["provenance_attrs", "git_commit", "executor_name", "code_provenance"]
 
 
 def git_commit(path: str | Path | None = None) -> str | None:
@@ -84,3 +87,30 @@ def provenance_attrs(executor: Any, workers: int | None, threads: int = 1) -> di
     if commit:
         attrs["git_commit"] = commit
     return attrs
+
+
+def code_provenance(spec: Any) -> dict[str, Any]:
+    """``{"code": JSON}`` for the spec's user code (``{}`` when it names none).
+
+    The JSON maps a dotted key (``model.drift``, ``plugins.fhn``) to ``{"ref", "file",
+    "sha256"}``; the modules are imported (the spec's directory first on ``sys.path``), as
+    every worker imports them.
+    """
+    import importlib
+    import json
+
+    from ..references import REFERENCE_RE, add_search_path, code_digest
+
+    add_search_path(spec.import_path())
+    found: dict[str, Any] = {}
+    named = [(("plugins", m), m, m) for m in spec.plugins]
+    named += [(path, ref, REFERENCE_RE.match(ref).group(1)) for path, ref in spec.references()]
+    for path, ref, module in named:
+        try:
+            importlib.import_module(module)
+        except Exception:  # noqa: BLE001  (not importable: the cell records the error)
+            continue
+        digest = code_digest(module)
+        if digest is not None:
+            found[".".join(path)] = {"ref": ref, **digest}
+    return {"code": json.dumps(found, sort_keys=True)} if found else {}

@@ -85,6 +85,7 @@ TOP_KEYS = (
     "plot",
     "expected",
     "tune",
+    "base_dir",
 )
 OUTPUT_KEYS = ("keep", "particle_times")
 PLOT_KEYS = ("nmse_vs", "rmse_at", "kde")
@@ -197,6 +198,11 @@ class Spec:
         The scores a run must give (:mod:`cpfw.harness.expected`); does not enter the spec hash.
     tune : dict
         What ``cpfw tune`` tunes (checked by :mod:`cpfw.harness.tuning`); not in the spec hash.
+    base_dir : str, optional
+        The directory put on ``sys.path`` before the ``plugins`` and ``"module:attribute"``
+        references are imported, and against which a relative ``[data] file`` is read (a TOML
+        spec: its own directory unless it says otherwise; docs/user-guide.md#spec-references).
+        Not in the spec hash.
     """
 
     model: dict
@@ -209,6 +215,7 @@ class Spec:
     plot: dict = field(default_factory=dict)
     expected: dict = field(default_factory=dict)
     tune: dict = field(default_factory=dict)
+    base_dir: str | None = None
     source: str | None = field(default=None, repr=False, compare=False)
     _locator: _Locator | None = field(default=None, repr=False, compare=False)
 
@@ -231,6 +238,11 @@ class Spec:
             if key not in d:
                 raise loc.error((key,), f"the [{key}] table is required")
         kw = {k: copy.deepcopy(d[k]) for k in TOP_KEYS if k in d}
+        if source is not None and text is not None:  # a spec file: paths relative to its folder
+            folder = Path(source).resolve().parent
+            base = kw.get("base_dir")
+            if base is None or (isinstance(base, str) and base and not Path(base).is_absolute()):
+                kw["base_dir"] = str((folder / (base or ".")).resolve())
         return cls(**kw, source=source, _locator=loc)
 
     @classmethod
@@ -304,6 +316,8 @@ class Spec:
             isinstance(p, str) and p for p in self.plugins
         ):
             raise self._err(("plugins",), f"expected a list of module names, got {self.plugins!r}")
+        if self.base_dir is not None:
+            self.base_dir = str(self._str(("base_dir",), self.base_dir))
         self.model = self._table(("model",), self.model)
         if "name" not in self.model:
             raise self._err(("model", "name"), 'the model needs a name, e.g. name = "lorenz96"')
@@ -546,6 +560,34 @@ class Spec:
                     f"{', '.join(accepted)}",
                 )
 
+    def references(self) -> list[tuple[tuple[str, ...], str]]:
+        """Every ``"module:attribute"`` string among the parameters (sweep values included), with
+        its dotted key path (docs/user-guide.md#spec-references)."""
+        from ..references import is_reference
+
+        found: list[tuple[tuple[str, ...], str]] = []
+
+        def scan(path: tuple[str, ...], value: Any) -> None:
+            for v in value if isinstance(value, list) else [value]:
+                if is_reference(v):
+                    found.append((path, v))
+
+        for key, value in self.model.items():
+            if key != "name":
+                scan(("model", key), value)
+        for label, cfg in self.filters.items():
+            for key, value in cfg.items():
+                if key == "constraint_params":
+                    for k, v in value.items():
+                        scan(("filters", label, key, k), v)
+                elif key not in ("filter", "constraint"):
+                    scan(("filters", label, key), value)
+        return found
+
+    def import_path(self) -> str | None:
+        """The directory to put on ``sys.path`` for this spec's code (None: it names no code)."""
+        return self.base_dir if (self.plugins or self.references()) else None
+
     def locate(self, path: tuple[str, ...]) -> str:
         """ "(file, line N)" for a dotted key path."""
         return self._locator.where(path)
@@ -567,6 +609,8 @@ class Spec:
         }
         if self.tune:
             d["tune"] = copy.deepcopy(self.tune)
+        if self.base_dir is not None:
+            d["base_dir"] = self.base_dir
         return to_jsonable(d)
 
     def to_json(self) -> str:
@@ -574,11 +618,12 @@ class Spec:
         return json.dumps(self.to_dict())
 
     def numbers_dict(self) -> dict:
-        """The parts that decide the numbers (no title, no plot or tune table)."""
+        """The parts that decide the numbers (no title, no plot or tune table, no base_dir)."""
         d = self.to_dict()
         d.pop("title")
         d.pop("plot")
         d.pop("tune", None)
+        d.pop("base_dir", None)
         return d
 
     @property

@@ -149,9 +149,11 @@ def load_estimates(path: str | Path, *, name: str = "path") -> xr.Dataset:
         components or particles a cell does not have (log-weight NaN), and cells that failed or were not computed, are NaN. The filter coordinates
         ``plugin``, ``constraint``, ``N``, ``kernel`` are attached.
     """
+    from .._optional import require
     from .cells import CellKey
     from .store import cell_path, read_dir_spec
 
+    require("dask.array", "dask", "cpfw.load_estimates")
     shown = str(path)
     p = Path(path)
     if not is_experiment(p):

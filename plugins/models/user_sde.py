@@ -36,6 +36,9 @@ naming the parameter with the expected and the received shape):
   diagonal of squared scales, ``nu`` degrees of freedom).
 
 The model's ``params`` are JSON: the callables by their qualified names ("module.name").
+In a TOML spec every callable parameter (``drift``, a callable ``diffusion``, ``diffusion_dx``,
+``obs``, ``obs_jacobian``, ``obs_vjp``) is written as a ``"module:attribute"`` reference
+(``drift = "fhn:drift"``), resolved by :mod:`cpfw.references` in every worker.
 """
 
 from __future__ import annotations
@@ -145,7 +148,7 @@ class UserSDE(SDEModel):
         *,
         drift: Callable,
         d_x: int,
-        diffusion: Any = 1.0,
+        diffusion: float | np.ndarray | Callable = 1.0,
         obs: Callable | None = None,
         H=None,
         obs_jacobian: Callable | None = None,

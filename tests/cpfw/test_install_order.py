@@ -43,6 +43,20 @@ print(cpfw_plugins.models.__file__)
 _SKIP = ("cpfw", "cpfw_plugins", "__pycache__", "__editable__")
 
 
+def _declares_cpfw_plugins(item: Path) -> bool:
+    """Whether ``item`` is the dist-info of a distribution with ``cpfw`` entry points: a
+    third-party plugin (``cpfw new plugin tamed && pip install -e tamed``). Its editable ``.pth``
+    is not linked, so in the fresh venv its entry point would name a module that does not import
+    (a PluginLoadWarning, an error under ``-W error``); the fresh venv must see cpfw alone."""
+    if not item.name.endswith(".dist-info"):
+        return False
+    try:
+        text = (item / "entry_points.txt").read_text(encoding="utf-8")
+    except OSError:
+        return False
+    return any(line.strip() == "[cpfw]" for line in text.splitlines())
+
+
 def _dependency_dir(root: Path) -> Path:
     """A folder of links to everything importable from this interpreter's site folders, less cpfw."""
     deps = root / "deps"
@@ -58,6 +72,7 @@ def _dependency_dir(root: Path) -> Path:
                 or name.split("-")[0].split(".")[0] in _SKIP
                 or name.startswith(_SKIP)
                 or (deps / name).exists()
+                or _declares_cpfw_plugins(item)
             ):
                 continue
             (deps / name).symlink_to(item)
