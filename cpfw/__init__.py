@@ -114,8 +114,12 @@ def make_resampler(name: str, **params: Any) -> Resampler:
 
 def __getattr__(name: str) -> Any:
     # The harness pulls in more (multiprocessing, optional dask): import it on first use.
-    if name in ("compare", "load", "load_estimates", "tune"):
+    if name in ("compare", "load", "load_estimates"):
         from . import harness
 
         return getattr(harness, name)
+    if name == "tune":
+        from . import tuning
+
+        return tuning.tune
     raise AttributeError(f"module 'cpfw' has no attribute {name!r}")

@@ -61,7 +61,6 @@ __all__ = [
     "make_data",
     "open_cell",
     "read_dir_spec",
-    "tune",
     "validate",
 ]
 
@@ -298,14 +297,3 @@ def _reusable_cells(spec, keys, outdir, retry_failed, progress):
 from . import cli as _cli  # noqa: E402  (registers run / plot / reproduce with cpfw.cli)
 
 _cli.register_commands()
-
-from . import tuning_cli as _tuning_cli  # noqa: E402  (registers tune; Optuna is imported on use)
-
-_tuning_cli.register_commands()
-
-
-def tune(spec, out, **kwargs):
-    """Tune a filter's parameters on identical data: see :func:`cpfw.harness.tuning.tune`."""
-    from .tuning import tune as _tune
-
-    return _tune(spec, out, **kwargs)

@@ -46,7 +46,7 @@ TOML layout::
     tol.pf = [0.051, 0.055, 0.056]
     nmse.cpf = [0.086, 0.086, 0.1]
     tol.cpf = [0.0052, 0.0051, 0.0066]
-    [tune]                              # optional: what ``cpfw tune`` tunes (cpfw.harness.tuning)
+    [tune]                              # optional: what ``cpfw tune`` tunes (cpfw.tuning)
     filter = "CPF"
 
 Errors (unknown keys, wrong types, empty sweeps, conflicting sweeps) are :class:`SpecError`, a
@@ -196,7 +196,7 @@ class Spec:
     expected : dict
         The scores a run must give (:mod:`cpfw.harness.expected`); does not enter the spec hash.
     tune : dict
-        What ``cpfw tune`` tunes (checked by :mod:`cpfw.harness.tuning`); not in the spec hash.
+        What ``cpfw tune`` tunes (checked by :mod:`cpfw.tuning.study`); not in the spec hash.
     """
 
     model: dict

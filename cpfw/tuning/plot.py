@@ -1,4 +1,4 @@
-"""Figures of a tuning (the Dataset of :func:`cpfw.harness.tuning.tune`), saved as PNG.
+"""Figures of a tuning (the Dataset of :func:`cpfw.tuning.study.tune`), saved as PNG.
 
 - :func:`history`: the objective of every trial against the trial number (mean over runs with
   +-1 standard error bars), pruned trials at their value when stopped, and the best so far.

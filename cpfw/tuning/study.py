@@ -55,11 +55,11 @@ import xarray as xr
 
 from .._version import __version__
 from ..errors import CpfwError, LockedError, ParameterError
+from ..harness.cells import ensure_plugins
+from ..harness.spec import Spec, SpecError
+from ..harness.store import SpecMismatchError, write_atomic
 from ..rng import keyed_seed_sequence
-from .cells import ensure_plugins
-from .spec import Spec, SpecError
-from .store import SpecMismatchError, write_atomic
-from .tuning_spec import (
+from .spec import (
     NOT_OBJECTIVES,
     TUNINGS,
     TunedParam,
@@ -109,7 +109,7 @@ def _optuna():
 @contextlib.contextmanager
 def _study_executor(executor: Any, scheduler: str | None, max_workers: int | None, n_cells: int):
     """The executor object trials hand to :func:`run_cells`: one pool or cluster for all trials."""
-    from .executors import (
+    from ..harness.executors import (
         EXECUTORS,
         _default_workers,
         _is_client,
@@ -177,7 +177,7 @@ def _cell_value(ds: xr.Dataset, objective: str, tspec: TuneSpec) -> float:
 
 
 def _run_trial(trial, tspec: TuneSpec, executor, optuna) -> float:
-    from .executors import run_cells
+    from ..harness.executors import run_cells
 
     values = {p.key: p.suggest(trial) for p in tspec.params}
     spec_json = tspec.trial_spec(values).to_json()
@@ -462,8 +462,8 @@ def _fmt(v: Any) -> str:
 def _dry_build_ends(tspec: TuneSpec) -> None:
     """Build the filter at both ends of every range and at every choice (run 0 streams), so a
     search space the plugin refuses fails before any trial, naming the key and the line."""
-    from . import _dry_model
-    from .cells import CellKey, make_filter_for
+    from ..harness import _dry_model
+    from ..harness.cells import CellKey, make_filter_for
 
     spec = tspec.spec
     mp = spec.model_points()[0]
@@ -535,7 +535,7 @@ def tune(
     if isinstance(n_target, bool) or not isinstance(n_target, int) or n_target < 0:
         raise ParameterError("trials", f"must be an integer >= 0, got {n_target!r}")
     ensure_plugins(tspec.spec.plugins)
-    from . import validate
+    from ..harness import validate
 
     validate(tspec.trial_spec(tspec.baseline_values()))
     _dry_build_ends(tspec)
@@ -597,7 +597,7 @@ def tune(
         if best is not None:
             paths.append(_write_best(out, tspec, ds, best))
         if plot:
-            from .tuning_plot import plot_tuning
+            from .plot import plot_tuning
 
             paths += plot_tuning(ds, out)
     last_report.clear()

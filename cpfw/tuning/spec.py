@@ -1,6 +1,6 @@
 """The ``[tune]`` table of a spec: what ``cpfw tune`` tunes, checked before any work.
 
-See :mod:`cpfw.harness.tuning` for the table's keys. :class:`TuneSpec` checks the table against
+See :mod:`cpfw.tuning.study` for the table's keys. :class:`TuneSpec` checks the table against
 the spec and the registry (a tuned key must be a real parameter of its plugin; errors are
 :class:`cpfw.harness.SpecError` naming the dotted key and the line) and makes the spec each trial
 runs; :func:`to_toml` writes the tuned filter table as TOML.
@@ -20,9 +20,9 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ParameterError
+from ..harness.cells import CellKey, ensure_plugins
+from ..harness.spec import FILTER_META, Spec, load_spec
 from ..registry import accepted_parameters, get_registry
-from .cells import CellKey, ensure_plugins
-from .spec import FILTER_META, Spec, load_spec
 
 __all__ = ["TUNINGS", "TunedParam", "TuneSpec", "tuning_spec_path", "to_toml"]
 

@@ -19,8 +19,8 @@ import cpfw
 from cpfw.cli import main
 from cpfw.harness import Spec, SpecError
 from cpfw.harness.cells import make_data
-from cpfw.harness.tuning import TuningError
-from cpfw.harness.tuning_spec import TuneSpec, tuning_spec_path
+from cpfw.tuning.spec import TuneSpec, tuning_spec_path
+from cpfw.tuning.study import TuningError
 
 optuna = pytest.importorskip("optuna")  # the tune extra; CI installs it (.ci/run)
 import tuning_test_plugin as plugin  # noqa: E402  (tests/support)
@@ -411,7 +411,7 @@ def test_tune_table_is_not_in_the_spec_hash():
 
 
 def test_params_figure_places_numeric_choices(tmp_path):
-    from cpfw.harness.tuning_plot import objective_vs_params
+    from cpfw.tuning.plot import objective_vs_params
 
     ds = xr.Dataset(
         {

@@ -20,8 +20,8 @@ __all__ = ["register_commands"]
 
 def _cmd_tune(args) -> int:
     from ..cli import UsageError
-    from .tuning import last_report, tune
-    from .tuning_spec import TUNINGS, tuning_spec_path
+    from .spec import TUNINGS, tuning_spec_path
+    from .study import last_report, tune
 
     if args.spec in TUNINGS and not Path(args.spec).exists():
         spec = tuning_spec_path(args.spec, quick=args.quick)
