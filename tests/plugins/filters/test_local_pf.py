@@ -1,0 +1,217 @@
+"""The local particle filters (``lpf``, ``local_constrained``): the local analysis against a brute
+force, the reduction to the global bootstrap PF and CPF at an untapered radius covering the state,
+the thread invariance, the per-observation terms, and the refusals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from cpfw_plugins.filters._lpf_numba import local_assemble, local_weights_resample
+from cpfw_plugins.filters.local_pf import (
+    local_structure,
+    local_weight_sets,
+    observation_terms,
+    resampler_uniforms,
+)
+
+import cpfw
+from cpfw.errors import ParameterError
+from cpfw.numerics import LOGLIK_LIMIT
+
+
+def l96(**kw):
+    params = dict(d_x=12, d_y=7, n_obs=6, spinup=1.0, rng=0)
+    params.update(kw)
+    return cpfw.make_model("lorenz96", **params)
+
+
+def brute_local_analysis(x, ll, positions, d_x, radius, u):
+    """The local weights, estimates and ancestors by explicit loops (Gaspari-Cohn taper, ring)."""
+    from cpfw_plugins.filters._localisation import gaspari_cohn
+
+    N = x.shape[0]
+    anc = np.empty((d_x, N), dtype=np.int64)
+    mean, var, ess = np.empty(d_x), np.empty(d_x), np.empty(d_x)
+    for i in range(d_x):
+        lam = np.zeros(N)
+        for k, p in enumerate(positions):
+            d = abs(i - p) % d_x
+            d = min(d, d_x - d)
+            rho = gaspari_cohn(np.array([d]), radius / 2.0)[0]
+            lam += rho * ll[:, k]
+        w = np.exp(lam - lam.max())
+        w /= w.sum()
+        mean[i] = np.sum(w * x[:, i])
+        var[i] = np.sum(w * (x[:, i] - mean[i]) ** 2)
+        ess[i] = 1.0 / np.sum(w**2)
+        c = np.cumsum(w)
+        for j in range(N):
+            anc[i, j] = int(np.sum(c <= u[j] * c[-1]))  # the first index with c > u
+    return anc, mean, var, ess
+
+
+def test_local_analysis_against_brute_force():
+    rng = np.random.default_rng(5)
+    N, d_x = 9, 10
+    positions = np.array([0.0, 3.0, 4.0, 8.0])
+    x = rng.normal(size=(N, d_x))
+    ll = -0.5 * rng.gamma(2.0, size=(N, positions.size)) * 3
+    u = rng.random(N)
+    idx, rho = local_weight_sets(("ring", d_x), positions, 4.0, "gaspari_cohn")
+    anc = np.empty((d_x, N), dtype=np.int64)
+    mean, var, ess, logz = (np.empty(d_x) for _ in range(4))
+    dead = np.zeros(N, dtype=np.bool_)
+    local_weights_resample(x, ll, dead, idx, rho, u, LOGLIK_LIMIT, anc, mean, var, ess, logz)
+    b_anc, b_mean, b_var, b_ess = brute_local_analysis(x, ll, positions, d_x, 4.0, u)
+    np.testing.assert_array_equal(anc, b_anc)
+    np.testing.assert_allclose(mean, b_mean, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(var, b_var, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(ess, b_ess, rtol=1e-12)
+    # component 6 is 2 from obs 4 and 8 (radius 4): its weights are not the global ones
+    assert not np.array_equal(anc[6], anc[0])
+    # a dead particle is never an ancestor
+    dead[np.argmax(np.bincount(anc.ravel(), minlength=N))] = True
+    local_weights_resample(x, ll, dead, idx, rho, u, LOGLIK_LIMIT, anc, mean, var, ess, logz)
+    assert not np.isin(np.flatnonzero(dead), anc).any()
+
+
+def test_assemble_smoothing_by_hand():
+    x = np.arange(12.0).reshape(3, 4)  # N = 3, d_x = 4
+    anc = np.array([[0, 1, 2], [0, 1, 2], [2, 2, 2], [0, 0, 1]], dtype=np.int64)  # (d_x, N)
+    out = np.empty_like(x)
+    local_assemble(x, anc, 0, True, out)
+    want = np.array([[x[anc[i, j], i] for i in range(4)] for j in range(3)])
+    np.testing.assert_array_equal(out, want)
+    local_assemble(x, anc, 1, True, out)
+    # particle 0, component 1: neighbours 0, 1, 2 name ancestors 0, 0, 2 -> (x01 + x01 + x21) / 3
+    assert out[0, 1] == pytest.approx((x[0, 1] + x[0, 1] + x[2, 1]) / 3)
+    # particle 2, component 1: ancestors 2, 2, 2 -> x21 itself
+    assert out[2, 1] == x[2, 1]
+    # on a line, component 0 has neighbours 0 and 1 only
+    local_assemble(x, anc, 1, False, out)
+    assert out[1, 0] == pytest.approx(x[1, 0])
+    assert out[0, 3] == pytest.approx((x[2, 3] + x[0, 3]) / 2)
+
+
+@pytest.mark.parametrize("resampler", ["multinomial", "systematic"])
+def test_untapered_global_radius_is_the_bootstrap_pf(resampler):
+    m = l96()
+    data = cpfw.simulate(m, rng=1)
+    pf = cpfw.make_filter(
+        "bootstrap", m, N=30, rng=4, ess_threshold=1.0, resampler=resampler, threads=1
+    )
+    lpf = cpfw.make_filter(
+        "lpf",
+        m,
+        N=30,
+        rng=4,
+        loc_radius=np.inf,
+        taper="none",
+        jitter=0.0,
+        resampler=resampler,
+        threads=1,
+    )
+    a, b = pf.batch_filter(data["y"]), lpf.batch_filter(data["y"])
+    np.testing.assert_array_equal(pf.particles, lpf.particles)  # same draws, same ancestors
+    np.testing.assert_allclose(a["mean"], b["mean"], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(a["var"], b["var"], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(a["ess"], b["ess"], rtol=1e-10)
+
+
+def test_localised_cpf_at_a_global_radius_is_the_cpf():
+    m = l96()
+    data = cpfw.simulate(m, rng=2)
+    bar = dict(mu=50.0, k=100.0, p=4.0)
+    cpf = cpfw.make_filter(
+        "bootstrap",
+        m,
+        N=20,
+        rng=3,
+        ess_threshold=1.0,
+        threads=1,
+        constraint=cpfw.make_constraint("barrier", **bar),
+    )
+    lcpf = cpfw.make_filter(
+        "local_constrained",
+        m,
+        N=20,
+        rng=3,
+        loc_radius=np.inf,
+        taper="none",
+        jitter=0.0,
+        threads=1,
+        **bar,
+    )
+    a, b = cpf.batch_filter(data["y"]), lcpf.batch_filter(data["y"])
+    np.testing.assert_array_equal(cpf.particles, lcpf.particles)
+    np.testing.assert_allclose(a["mean"], b["mean"], rtol=1e-12, atol=1e-12)
+
+
+def test_local_radius_differs_from_global_and_is_thread_invariant():
+    m = l96(d_x=20, d_y=12)
+    data = cpfw.simulate(m, rng=1)
+    kw = dict(N=25, rng=7, loc_radius=5.0, smoothing=1, jitter=0.3)
+    a = cpfw.make_filter("lpf", m, threads=1, **kw).batch_filter(data["y"])
+    b = cpfw.make_filter("lpf", m, threads=2, **kw).batch_filter(data["y"])
+    np.testing.assert_array_equal(a["mean"], b["mean"])
+    g = cpfw.make_filter("bootstrap", m, N=25, rng=7, ess_threshold=1.0, threads=1)
+    assert not np.allclose(g.batch_filter(data["y"])["mean"], a["mean"])
+    assert np.all(np.isnan(a["log_likelihood"]))
+    assert cpfw.make_filter("lpf", m).estimates_log_likelihood is False
+
+
+@pytest.mark.parametrize("noise", ["gaussian", "student_t"])
+def test_observation_terms_sum_to_the_loglik(noise):
+    m = l96(obs_noise=noise, nu=3.0)
+    x = np.random.default_rng(0).normal(size=(6, m.d_x)) + 2
+    z = m.sample_obs(x[:1], np.random.default_rng(1))[0]
+    np.testing.assert_allclose(observation_terms(m, z, x).sum(axis=1), m.loglik(z, x), rtol=1e-12)
+    z[[1, 3]] = np.nan
+    t = observation_terms(m, z, x)
+    np.testing.assert_array_equal(t[:, [1, 3]], 0.0)
+    np.testing.assert_allclose(t.sum(axis=1), m.loglik(z, x), rtol=1e-12)
+
+
+def test_positions_from_a_compact_h_and_refusals():
+    m = l96(sigma_v=0.0)
+    want = m.obs_positions.copy()
+    m.obs_positions = None  # H = selection rows: the positions are the observed indices
+    np.testing.assert_array_equal(local_structure(m)[1], want)
+    dense = l96(sigma_v=1e-3)
+    dense.obs_positions = None  # every row of H reaches every component
+    with pytest.raises(ParameterError, match="not local") as e:
+        cpfw.make_filter("lpf", dense)
+    assert e.value.parameter == "model"
+    with pytest.raises(ParameterError, match="geometry"):
+        cpfw.make_filter("lpf", cpfw.make_model("linear_gaussian"))
+
+
+@pytest.mark.parametrize(
+    "kw, name",
+    [
+        (dict(loc_radius=0.0), "loc_radius"),
+        (dict(loc_radius=-1.0), "loc_radius"),
+        (dict(taper="box"), "taper"),
+        (dict(resampler="residual"), "resampler"),
+        (dict(jitter=-0.1), "jitter"),
+        (dict(smoothing=-1), "smoothing"),
+        (dict(smoothing=50), "smoothing"),
+        (dict(constraint="truncate_likelihood"), "constraint"),
+    ],
+)
+def test_bad_parameters(kw, name):
+    with pytest.raises(ParameterError) as e:
+        cpfw.make_filter("lpf", l96(), **kw)
+    assert e.value.parameter == name
+
+
+def test_resampler_uniforms_are_the_resamplers_draws():
+    from cpfw_plugins.resamplers import multinomial, stratified, systematic
+
+    w = np.random.default_rng(0).dirichlet(np.ones(15))
+    c = np.cumsum(w)
+    for name, fn in [("multinomial", multinomial), ("systematic", systematic),
+                     ("stratified", stratified)]:  # fmt: skip
+        u = resampler_uniforms(name, 15, np.random.default_rng(3))
+        anc = np.searchsorted(c / c[-1], u, side="right")
+        np.testing.assert_array_equal(anc, fn(w, np.random.default_rng(3)))
