@@ -88,6 +88,12 @@ class FilterBase:
         This step's increment of the log marginal likelihood estimate.
     log_likelihood_total : float
         The running sum of the increments.
+    estimates_log_likelihood : bool
+        Whether ``log_likelihood`` estimates log p(y_1:n) of the stated model, consistently as
+        N -> inf (docs/method.md#what-the-log-likelihood-estimates). False by default: a filter
+        claims it explicitly. Recorded in :meth:`batch_filter`'s attrs (as 1 or 0).
+    log_likelihood_target : str
+        One phrase on what the recorded number is (recorded in :meth:`batch_filter`'s attrs).
     threads : int or None
         Threads of the fused kernels' moves (None: the process default, every core when run
         directly, one in harness cells; docs/performance.md#threads). The numbers do not depend
@@ -101,6 +107,11 @@ class FilterBase:
     """
 
     name = "filter"
+    #: Whether ``log_likelihood`` estimates log p(y_1:n) of the stated model (consistent as N -> inf;
+    #: docs/method.md#what-the-log-likelihood-estimates). A filter claims it explicitly.
+    estimates_log_likelihood: bool = False
+    #: What the recorded log-likelihood number is, in one phrase.
+    log_likelihood_target: str = "not stated by the filter"
 
     def __init__(
         self,
@@ -215,10 +226,17 @@ class FilterBase:
     def _summary(self) -> dict[str, Any]:
         """Whole-run figures for the Dataset's attributes (after the last step).
 
-        ``log_likelihood_total``: the running total of the increments; the built-in filters add
-        ``n_failed``, the number of failed steps (docs/architecture.md#failures).
+        ``log_likelihood_total``: the running total of the increments; ``estimates_log_likelihood``
+        (1 when it estimates log p(y_1:M) of the stated model, else 0) and
+        ``log_likelihood_target`` (what it is; docs/method.md#what-the-log-likelihood-estimates);
+        the built-in filters add ``n_failed``, the number of failed steps
+        (docs/architecture.md#failures).
         """
-        return {"log_likelihood_total": float(self.log_likelihood_total)}
+        return {
+            "log_likelihood_total": float(self.log_likelihood_total),
+            "estimates_log_likelihood": int(bool(self.estimates_log_likelihood)),
+            "log_likelihood_target": str(self.log_likelihood_target),
+        }
 
     def batch_filter(
         self,
@@ -248,7 +266,10 @@ class FilterBase:
             NaN at a step that does not report one). With ``keep_particles``: ``particles``
             (kept_time, particle, state) and ``log_weights`` (kept_time, particle). Attributes:
             CF ones, ``config`` (JSON), ``log_likelihood_total`` (sum of the increments, -inf after a
-            failed step) and ``n_failed`` (failed steps; docs/architecture.md#failures).
+            failed step), ``estimates_log_likelihood`` (1: it estimates log p(y_1:M) of the stated
+            model; 0: it does not, docs/method.md#what-the-log-likelihood-estimates),
+            ``log_likelihood_target`` (what the number is) and ``n_failed`` (failed steps;
+            docs/architecture.md#failures).
         """
         z = observations_array(self.model, zs)
         M = z.shape[0]

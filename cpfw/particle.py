@@ -117,6 +117,11 @@ class ParticleFilter(FilterBase):
     log_likelihood, log_likelihood_total : float
         This step's increment log Z_n of the log marginal likelihood estimate, and the running sum
         (-inf from the first failed step on).
+    estimates_log_likelihood : bool
+        True without a constraint, or with one that only proposes (``keeps_target``, the guided
+        barrier): then exp(log_likelihood_total) is an unbiased estimate of p(y_1:n) of the
+        model. False with a constraint that changes the model (the CPF): the number is the
+        evidence of the constrained model (docs/method.md#what-the-log-likelihood-estimates).
     resampled, failed : bool
         Whether the last update resampled, and whether the step failed (see the module
         docstring and docs/architecture.md#failures).
@@ -166,6 +171,22 @@ class ParticleFilter(FilterBase):
         self._prior_logw: np.ndarray | None = self._uniform_logw
         self._kept_src = (self.particles, self.log_weights)
         self._set_estimate(prior=True, post=True)
+
+    # -- what the log-likelihood is ----------------------------------------------------------------
+    @property
+    def estimates_log_likelihood(self) -> bool:
+        """True unless a constraint changes the model (docs/method.md#what-the-log-likelihood-estimates)."""
+        c = self.constraint
+        return c is None or bool(getattr(c, "keeps_target", False))
+
+    @property
+    def log_likelihood_target(self) -> str:
+        """What ``log_likelihood`` is, in one phrase."""
+        if self.constraint is None:
+            return "log p(y_1:n) of the model (unbiased in exp)"
+        if self.estimates_log_likelihood:
+            return "log p(y_1:n) of the model, through a proposal's weights (unbiased in exp)"
+        return "log evidence of the constrained model (not log p(y_1:n) of the model)"
 
     # -- weights and estimates -------------------------------------------------------------------
     def _set_log_weights(self, logw: np.ndarray) -> None:

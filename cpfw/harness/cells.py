@@ -193,7 +193,9 @@ def run_cell(spec_json: str, key: CellKey, threads: int = 1) -> xr.Dataset:
     (traceback text, "" when the cell succeeded), per-time ``rmse`` and ``ess`` (NaN for
     non-particle filters), the scores of :class:`cpfw.scores.ScoreCollector` (``crps``,
     ``crps_time``, ``coverage`` over ``level``, ``rank_hist`` over ``pit_bin``; scoring time is
-    not in ``runtime``), ``log_likelihood`` (the filter's log marginal likelihood estimate), and
+    not in ``runtime``), ``log_likelihood`` (the filter's log marginal likelihood estimate),
+    ``estimates_log_likelihood`` (1 when that number estimates log p(y_1:M) of the model, 0 when
+    it does not, docs/method.md#what-the-log-likelihood-estimates), and
     with ``keep`` = "estimates"/"particles" the ``mean``, ``var`` and ``truth`` (time, state),
     plus ``particles``/``log_weights`` and ``truth_kept`` at the kept times.
     """
@@ -235,6 +237,8 @@ def _run_cell(spec_json: str, key: CellKey) -> xr.Dataset:
         ds["error"] = reason
         ds = ds.merge(collector.dataset())  # crps, crps_time, coverage, rank_hist
         ds["log_likelihood"] = float(out.attrs.get("log_likelihood_total", np.nan))
+        # whether that number estimates log p(y_1:M) of the model (a filter that does not say: no)
+        ds["estimates_log_likelihood"] = np.int8(int(out.attrs.get("estimates_log_likelihood", 0)))
         ds["compile_time"] = compile_time
         if keep in ("estimates", "particles"):
             ds = ds.assign_coords(state=np.arange(model.d_x))

@@ -8,7 +8,8 @@ each label is, so results can be selected and grouped by it (docs/architecture.m
     res.sel(filter=res.N == 100)
 
 - ``plugin``: the filter plugin name (``bootstrap``, ``auxiliary``, ``etkf``, ...);
-- ``constraint``: the constraint plugin, or ``"none"``;
+- ``constraint``: the constraint as its outputs name it (``"barrier"`` for the CPF,
+  ``"barrier_proposal"`` for the guided barrier, ``as_proposal = true``), or ``"none"``;
 - ``N``: particles or members (the factory's default when the spec does not give it); left out
   when ``N`` is itself a sweep dim (then the dim says it);
 - ``kernel``: the SDE scheme: the filter's ``kernel``, else the model's ``scheme`` (its default
@@ -28,7 +29,7 @@ __all__ = ["filter_coords"]
 
 _LONG = {
     "plugin": "filter plugin of the label",
-    "constraint": 'constraint plugin of the label ("none": unconstrained)',
+    "constraint": 'constraint of the label as its outputs name it ("none": unconstrained)',
     "N": "number of particles or ensemble members",
     "kernel": "SDE scheme (kernel K^h) the filter moves with",
 }
@@ -47,6 +48,21 @@ def _default(kind: str, name: str, param: str) -> Any:
     return p.default
 
 
+def _constraint_name(cfg: dict) -> str:
+    """The name the label's constraint records in outputs (``barrier_proposal`` for the guided
+    barrier), else the plugin name (e.g. when a parameter is swept and the build is refused)."""
+    name = cfg.get("constraint")
+    if not name:
+        return "none"
+    from ..registry import get_registry
+
+    try:
+        built = get_registry().make("constraints", name, **(cfg.get("constraint_params") or {}))
+        return str(getattr(built, "name", name))
+    except Exception:  # swept or invalid parameters: the spec validation reports those
+        return str(name)
+
+
 def filter_coords(spec: Any) -> dict[str, tuple[str, np.ndarray, dict]]:
     """``{name: ("filter", values, attrs)}`` for :meth:`xarray.Dataset.assign_coords`."""
     labels = list(spec.filters)
@@ -58,7 +74,7 @@ def filter_coords(spec: Any) -> dict[str, tuple[str, np.ndarray, dict]]:
     for label in labels:
         cfg = spec.filters[label]
         plugin.append(str(cfg["filter"]))
-        constraint.append(str(cfg.get("constraint") or "none"))
+        constraint.append(_constraint_name(cfg))
         value = cfg.get("N", _default("filters", cfg["filter"], "N"))
         n.append(-1 if value is None or isinstance(value, list) else int(value))
         k = cfg.get("kernel") or model_scheme

@@ -11,6 +11,9 @@ time]), NaN (or 0 counts) where a cell failed or is missing:
   interval of nominal level 0.5 / 0.9;
 - ``rank_hist`` (pit_bin) : counts of PIT values in 10 equal bins (uniform when calibrated);
 - ``log_likelihood`` : log p^(y_1..y_M), the sum of the filter's increments;
+- ``estimates_log_likelihood`` : 1 when that number estimates log p(y_1..y_M) of the stated
+  model, 0 when it does not (a constrained model's evidence, an ensemble filter's Gaussian
+  approximation; docs/method.md#what-the-log-likelihood-estimates), -1 where the cell is missing;
 - ``compile_time`` : the JIT warm-up left out of ``runtime`` (s).
 """
 
@@ -27,7 +30,15 @@ from ..scores import LEVELS, PIT_BINS
 __all__ = ["SCORES", "add_scores", "cell_index"]
 
 #: Score variables of a cell file (read back with the metrics).
-SCORES = ("crps", "crps_time", "coverage", "rank_hist", "log_likelihood", "compile_time")
+SCORES = (
+    "crps",
+    "crps_time",
+    "coverage",
+    "rank_hist",
+    "log_likelihood",
+    "estimates_log_likelihood",
+    "compile_time",
+)
 
 _ATTRS = {
     "crps": (
@@ -41,6 +52,10 @@ _ATTRS = {
     ),
     "rank_hist": ("counts of PIT values of the truth per bin (rank histogram)", "1"),
     "log_likelihood": ("log marginal likelihood estimate log p^(y_1..y_M)", "1"),
+    "estimates_log_likelihood": (
+        "log_likelihood estimates log p(y_1..y_M) of the model (1), does not (0), cell missing (-1)",
+        "1",
+    ),
     "compile_time": ("JIT warm-up before the cell was timed (0: process already warm)", "s"),
 }
 
@@ -66,6 +81,7 @@ def add_scores(ds: xr.Dataset, spec: Any, cells: Mapping[Any, xr.Dataset]) -> xr
     time = ds["time"].values
     crps = np.full(base, np.nan)
     loglik = np.full(base, np.nan)
+    estimates = np.full(base, -1, dtype=np.int8)
     compile_time = np.full(base, np.nan)
     crps_time = np.full(base + (time.size,), np.nan)
     coverage = np.full(base + (levels.size,), np.nan)
@@ -76,6 +92,8 @@ def add_scores(ds: xr.Dataset, spec: Any, cells: Mapping[Any, xr.Dataset]) -> xr
         ix = cell_index(spec, key)
         crps[ix] = float(c["crps"])
         loglik[ix] = float(c["log_likelihood"])
+        if "estimates_log_likelihood" in c:  # a cell file of an older cpfw: not known (-1)
+            estimates[ix] = int(c["estimates_log_likelihood"])
         compile_time[ix] = float(c["compile_time"])
         coverage[ix] = c["coverage"].values
         rank_hist[ix] = c["rank_hist"].values
@@ -89,6 +107,7 @@ def add_scores(ds: xr.Dataset, spec: Any, cells: Mapping[Any, xr.Dataset]) -> xr
         coverage=(vdims + ("level",), coverage),
         rank_hist=(vdims + ("pit_bin",), rank_hist),
         log_likelihood=(vdims, loglik),
+        estimates_log_likelihood=(vdims, estimates),
         compile_time=(vdims, compile_time),
     )
     out = out.assign_coords(level=levels, pit_bin=(np.arange(PIT_BINS) + 0.5) / PIT_BINS)

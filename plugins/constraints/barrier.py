@@ -160,6 +160,7 @@ class Barrier(ConstraintBase):
         self.precision = precision
         self.as_proposal = as_proposal
         self.needs_weights = as_proposal  # Girsanov log-weights correct the proposal
+        self.keeps_target = as_proposal  # ... so the filter still targets pi_n
         self.fused = fused
         if as_proposal:
             prior_side, prior_box = None, None  # a proposal for pi_n starts from pi_0

@@ -45,6 +45,11 @@ class ConstraintBase:
     #: True when the constraint changes the particle weights (proposal log-weights or a likelihood
     #: mask): then it needs a weighted filter, and an ensemble Kalman filter refuses it up front.
     needs_weights: bool = False
+    #: True when the constrained kernel is only a proposal whose weights keep the unconstrained
+    #: target pi_n (the guided barrier): a particle filter then still estimates log p(y_1:n) of
+    #: the model. False: the filter targets the constrained model pi^_n, and its log-likelihood
+    #: is that model's evidence (docs/method.md#what-the-log-likelihood-estimates).
+    keeps_target: bool = False
 
     def __init__(
         self,

@@ -118,6 +118,14 @@ class EnsembleFilter(FilterBase):
     """
 
     name = "ensemble"
+    #: The Gaussian innovation likelihood is an approximation of log p(y_1:n): exact only for a
+    #: linear-Gaussian model as N -> inf, biased otherwise at every N
+    #: (docs/method.md#what-the-log-likelihood-estimates).
+    estimates_log_likelihood = False
+    log_likelihood_target = (
+        "Gaussian approximation log N(y_n; mean(H E), cov(H E) + R) summed over n "
+        "(not a consistent estimate of log p(y_1:n))"
+    )
 
     def __init__(
         self,

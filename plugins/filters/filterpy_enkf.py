@@ -90,6 +90,12 @@ class FilterpyEnKF(FilterBase):
     """
 
     name = "filterpy_enkf"
+    #: As the EnKF's: a Gaussian approximation (docs/method.md#what-the-log-likelihood-estimates).
+    estimates_log_likelihood = False
+    log_likelihood_target = (
+        "Gaussian approximation log N(y_n; mean(H E), S) summed over n "
+        "(not a consistent estimate of log p(y_1:n))"
+    )
 
     def __init__(
         self,

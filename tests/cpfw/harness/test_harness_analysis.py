@@ -43,6 +43,12 @@ NSWEEP = {
     "filters": {
         "PF": {"filter": "bootstrap", "N": [20, 40]},
         "CPF": {"filter": "bootstrap", "N": 20, "constraint": "barrier"},
+        "GPF": {
+            "filter": "bootstrap",
+            "N": 20,
+            "constraint": "barrier",
+            "constraint_params": {"as_proposal": True},
+        },
     },
     "output": {"keep": "estimates"},
 }
@@ -104,7 +110,9 @@ def test_filter_coordinates_select_and_group(root):
     )
     n_sweep = cpfw.load(root / "fig2")
     assert "N" in n_sweep.dims and n_sweep["N"].dims == ("N",)  # the sweep dim says N
-    assert n_sweep["constraint"].values.tolist() == ["none", "barrier"]
+    # the guided barrier is a different filter: selecting "barrier" gives the CPF only
+    assert n_sweep["constraint"].values.tolist() == ["none", "barrier", "barrier_proposal"]
+    assert n_sweep.where(n_sweep.constraint == "barrier", drop=True)["filter"].values == ["CPF"]
 
 
 def test_load_estimates_is_lazy_and_equals_the_cell_files(root):
@@ -156,6 +164,16 @@ def test_every_cell_carries_its_scores(root):
         np.broadcast_to(10 * ds["d_x"].values, (3, 2, 2)),
     )
     assert np.all(np.isfinite(ds["log_likelihood"]))
+    # which of those numbers estimate log p(y) of the model (docs/method.md#what-the-log-likelihood-estimates)
+    claims = ds["estimates_log_likelihood"]
+    assert claims.dims == ds["log_likelihood"].dims and claims.attrs["long_name"]
+    assert [set(claims.sel(filter=f).values.ravel()) for f in ("PF", "CPF", "EnKF")] == [
+        {1},
+        {0},
+        {0},
+    ]
+    gpf = cpfw.load(root / "fig2")["estimates_log_likelihood"].sel(filter="GPF")
+    assert set(gpf.values.ravel()) == {1}
     # the JIT warm-up runs once per process and (filter, sweep point): in the first run's cells
     # (cells run run-major), and is left out of runtime
     ct = ds["compile_time"]
@@ -244,7 +262,7 @@ def test_export_round_trips(root, tmp_path):
         assert row["N"] == int(cell["N"])
     both = export(root, csv=tmp_path / "all.csv")
     assert sorted(set(both["experiment"])) == ["fig1", "fig2"]
-    assert len(pd.read_csv(tmp_path / "all.csv")) == 12 + 2 * 2 * 2
+    assert len(pd.read_csv(tmp_path / "all.csv")) == 12 + 3 * 2 * 2
     one = both[both["experiment"] == "fig1"].drop(columns="experiment").reset_index(drop=True)
     pd.testing.assert_frame_equal(
         one.drop(columns=["N", "d_x"]), metrics_frame(ds).drop(columns=["N", "d_x"])
