@@ -240,6 +240,10 @@ class LocalPF(ParticleFilter):
 
     name = "lpf"
     estimates_log_likelihood = False
+    log_likelihood_target = (
+        "none: a local particle filter does not estimate log p(y_1:n) (NaN); "
+        "local_log_normaliser_mean is a diagnostic"
+    )
 
     def __init__(
         self,

@@ -154,10 +154,13 @@ def test_local_radius_differs_from_global_and_is_thread_invariant():
     a = cpfw.make_filter("lpf", m, threads=1, **kw).batch_filter(data["y"])
     b = cpfw.make_filter("lpf", m, threads=2, **kw).batch_filter(data["y"])
     np.testing.assert_array_equal(a["mean"], b["mean"])
+    assert a.attrs["estimates_log_likelihood"] == 0
+    assert a.attrs["log_likelihood_target"].startswith("none")
     g = cpfw.make_filter("bootstrap", m, N=25, rng=7, ess_threshold=1.0, threads=1)
     assert not np.allclose(g.batch_filter(data["y"])["mean"], a["mean"])
     assert np.all(np.isnan(a["log_likelihood"]))
     assert cpfw.make_filter("lpf", m).estimates_log_likelihood is False
+    assert cpfw.make_filter("local_constrained", m).estimates_log_likelihood is False
 
 
 @pytest.mark.parametrize("noise", ["gaussian", "student_t"])
