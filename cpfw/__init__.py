@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from . import threads  # noqa: F401  (first: OpenMP's wait policy before numba's first parallel call)
 from ._version import __version__
 from .errors import (
     CpfwError,

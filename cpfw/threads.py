@@ -6,17 +6,41 @@ use (``NUMBA_NUM_THREADS``, by default the machine's cores) unless :func:`defaul
 otherwise. The harness runs each cell with one thread (or ``cpfw run --threads``), so worker
 processes and threads never stack. The numbers never depend on the thread count: each particle
 draws from its own stream (:mod:`cpfw.streams`).
+
+Threads never make a run slower (docs/performance.md#threads-under-load): a kernel opens one
+parallel region per window (or per tile), never per step; a region with less work than
+:data:`MIN_PARALLEL_WORK` runs on the calling thread alone (:func:`region_threads`); and OpenMP's
+idle threads sleep instead of spinning (``OMP_WAIT_POLICY=PASSIVE`` unless the environment sets
+it), so that threads waiting for work do not take the cores from other processes.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import threading
 from collections.abc import Iterator
 
 from .errors import ParameterError
 
-__all__ = ["default_threads", "max_threads", "resolve_threads", "thread_limit"]
+__all__ = [
+    "MIN_PARALLEL_WORK",
+    "default_threads",
+    "max_threads",
+    "region_threads",
+    "resolve_threads",
+    "thread_limit",
+]
+
+# libgomp (numba's OpenMP layer) reads this when numba first loads it, at the first parallel call:
+# idle threads then sleep at once instead of spinning for about 300,000 iterations, which on a
+# loaded machine took the cores from other processes (docs/performance.md#threads-under-load).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+#: Fewest units of work (particles x components x steps) in one parallel region for it to run
+#: on more than one thread: below it, waking a second thread costs more than it saves (measured
+#: crossover of Lorenz-96's fused Euler-Maruyama window, docs/performance.md#threads-under-load).
+MIN_PARALLEL_WORK = 250_000
 
 _local = threading.local()
 
@@ -86,3 +110,23 @@ def thread_limit(threads: int | None) -> Iterator[int]:
     finally:
         if n != old:
             numba.set_num_threads(old)
+
+
+@contextlib.contextmanager
+def region_threads(work: float) -> Iterator[int]:
+    """Run the parallel region called in the block on one thread if ``work`` < MIN_PARALLEL_WORK.
+
+    ``work``: the region's particles x components x steps (e.g. N d_x J for a window). Otherwise
+    the region keeps numba's current thread count (set by :func:`thread_limit`). Yields the count.
+    """
+    import numba
+
+    old = numba.get_num_threads()
+    if old == 1 or work >= MIN_PARALLEL_WORK:
+        yield old
+        return
+    numba.set_num_threads(1)
+    try:
+        yield 1
+    finally:
+        numba.set_num_threads(old)

@@ -305,38 +305,6 @@ def _mixed_tile(
 
 
 @njit_cached(parallel=True)
-def l96_barrier_window_mixed_rows(
-    x, n_steps, h, F, sigma, col, dval, E32, ET32, w, c0, c1, coef, k, p, states, noise, logw,
-    n_blocks,
-):  # fmt: skip
-    """:func:`l96_barrier_window_mixed` for one tile, its per-particle work on the threads.
-
-    The two products run over all particles (BLAS, one thread); the residuals and the updates
-    between them run as row blocks on numba's threads. Every row does the arithmetic of
-    :func:`_mixed_tile` (the same functions) and draws from its own stream, so the result is the
-    same bits for any thread count and equal to the one-tile :func:`l96_barrier_window_mixed`.
-    ``n_blocks``: the row blocks, one per thread (the caller passes numba's thread count).
-    """
-    n, d = x.shape
-    nt = max(1, min(n_blocks, n))
-    X32, Q, R32, U, Rd, c = _mixed_buffers(x, col.size)
-    for j in range(n_steps):
-        _centre(c, c0, c1, j / n_steps)
-        np.dot(X32, ET32, Q)
-        for t in prange(nt):
-            for i in range(t * n // nt, (t + 1) * n // nt):
-                _mixed_residual_row(i, x, Q, c, col, dval, w, coef, k, p, Rd, R32)
-        np.dot(R32, E32, U)
-        for t in prange(nt):
-            buf = np.empty(d + 3)
-            u = np.empty(d)
-            for i in range(t * n // nt, (t + 1) * n // nt):
-                _mixed_update_row(
-                    i, x, X32, U, Rd, states, col, dval, h, F, sigma, noise, logw, buf, u
-                )
-
-
-@njit_cached(parallel=True)
 def l96_barrier_window_mixed(
     x, n_steps, h, F, sigma, col, dval, E32, ET32, w, c0, c1, coef, k, p, states, noise, n_tiles,
     logw,

@@ -9,7 +9,6 @@ Generator given to the factory, so one seed gives one model.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
 from cpfw import hookimpl
@@ -20,6 +19,7 @@ from cpfw.obs_models import NOISE_KINDS, make_observation
 from cpfw.protocols import ExtraDrift, PluginSpec
 from cpfw.rng import RngLike, as_generator
 from cpfw.streams import particle_streams
+from cpfw.threads import region_threads
 from cpfw.validation import (
     check_int,
     check_nonnegative,
@@ -34,7 +34,6 @@ from ._lorenz96_numba import (
     l96_barrier_window,
     l96_barrier_window_csr,
     l96_barrier_window_mixed,
-    l96_barrier_window_mixed_rows,
     l96_em_window,
     l96_rk4_window,
 )
@@ -256,7 +255,10 @@ class Lorenz96(SDEModel):
         x = gen.uniform(0.0, 1.0, size=(1, self.d_x))
         if self.scheme == "euler_maruyama":  # the fused kernel, without a registry round trip
             states = particle_streams(gen, 1)
-            l96_em_window(x, stop, spinup / total, self.F, self.sigma_x, states, self.sigma_x > 0)
+            with region_threads(0):  # one particle: one thread
+                l96_em_window(
+                    x, stop, spinup / total, self.F, self.sigma_x, states, self.sigma_x > 0
+                )
         else:
             from cpfw.kernels import make_kernel
 
@@ -337,7 +339,8 @@ class Lorenz96EulerMaruyama:
         noisy = bool(noise and m.sigma_x > 0)
         # one stream per particle, seeded from rng (none drawn without noise)
         states = particle_streams(rng, out.shape[0]) if noisy else _no_streams(out.shape[0])
-        l96_em_window(out, J, h, m.F, m.sigma_x, states, noisy)
+        with region_threads(out.size * J):  # small windows (one particle, simulate) on one thread
+            l96_em_window(out, J, h, m.F, m.sigma_x, states, noisy)
         return out
 
     def propagate_barrier(
@@ -400,14 +403,17 @@ class Lorenz96EulerMaruyama:
         states = particle_streams(rng, n) if noisy else _no_streams(n)
         args = (out, J, h, m.F, m.sigma_x, *ops, *tail, states, noisy)
         logw = np.zeros(n if guided else 0)
-        if kind == "csr":
-            l96_barrier_window_csr(*args)
-        elif kind == "mixed" and barrier_tiles(n) == 1:  # one tile: its rows on the threads
-            l96_barrier_window_mixed_rows(*args, logw, numba.get_num_threads())
-        elif kind == "mixed":
-            l96_barrier_window_mixed(*args, barrier_tiles(n), logw)
-        else:
-            l96_barrier_window(*args, barrier_tiles(n), logw)
+        # one parallel region per window: over particles (CSR) or over whole tiles, so one tile
+        # (N < 128) runs on one thread (docs/performance.md#threads-under-load)
+        tiles = barrier_tiles(n)
+        work = out.size * J if kind == "csr" or tiles > 1 else 0
+        with region_threads(work):
+            if kind == "csr":
+                l96_barrier_window_csr(*args)
+            elif kind == "mixed":
+                l96_barrier_window_mixed(*args, tiles, logw)
+            else:
+                l96_barrier_window(*args, tiles, logw)
         return (out, logw) if guided else out
 
     def _barrier_operator(self, H: np.ndarray, precision: str) -> tuple[str, tuple]:
@@ -479,7 +485,8 @@ class Lorenz96RK4:
         out, t0, t1, J, h = start_window(m, x, t0, t1)
         noisy = bool(noise and self.stochastic and m.sigma_x > 0)
         states = particle_streams(rng, out.shape[0]) if noisy else _no_streams(out.shape[0])
-        l96_rk4_window(out, J, h, m.F, m.sigma_x, states, noisy)
+        with region_threads(4 * out.size * J):  # four stages a step
+            l96_rk4_window(out, J, h, m.F, m.sigma_x, states, noisy)
         return out
 
 

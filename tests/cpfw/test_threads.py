@@ -69,7 +69,7 @@ def test_one_seed_same_numbers_for_one_and_two_threads(case, name, kw):
     assert np.isfinite(a["mean"].values).all()
 
 
-@pytest.mark.parametrize("N", [100, 130])  # one tile (its rows on the threads), two tiles
+@pytest.mark.parametrize("N", [100, 130])  # one tile (one thread), two tiles
 @pytest.mark.parametrize("as_proposal", [False, True])
 def test_mixed_precision_barrier_same_numbers_for_one_and_two_threads(N, as_proposal):
     """H of 300 x 180 entries with the float32 products; the guided barrier too."""
@@ -112,3 +112,64 @@ def test_the_filter_runs_its_moves_on_its_threads(case):
         f.kernel = Probe(f.kernel)
         f.batch_filter(data["y"])
     assert set(seen) == {1}
+
+
+def test_small_regions_run_on_one_thread():
+    from cpfw.threads import MIN_PARALLEL_WORK, region_threads
+
+    with thread_limit(TWO):
+        with region_threads(MIN_PARALLEL_WORK - 1) as n:
+            assert n == 1 and numba.get_num_threads() == 1
+        assert numba.get_num_threads() == TWO
+        with region_threads(MIN_PARALLEL_WORK) as n:
+            assert n == TWO and numba.get_num_threads() == TWO
+
+
+def test_lorenz96_windows_open_threads_only_for_enough_work(monkeypatch):
+    """One particle (simulate's windows) and one barrier tile run on one thread; big windows on all."""
+    from cpfw_plugins.models import lorenz96 as l96
+
+    seen = []
+
+    def probe(original):
+        def call(*args):
+            seen.append(numba.get_num_threads())
+            return original(*args)
+
+        return call
+
+    model = cpfw.make_model("lorenz96", d_x=300, n_obs=2, rng=1)
+    for name in ("l96_em_window", "l96_barrier_window", "l96_barrier_window_mixed"):
+        monkeypatch.setattr(l96, name, probe(getattr(l96, name)))
+    rng = np.random.default_rng(0)
+    kernel = l96.Lorenz96EulerMaruyama(model)
+    H, w = model.H, np.ones(model.d_y)
+    c = H @ model.x0
+    with thread_limit(TWO):
+        kernel.propagate(model.x0[None], 0.0, 0.1, rng)  # 1 x 300 x 100 < MIN_PARALLEL_WORK
+        kernel.propagate(np.tile(model.x0, (20, 1)), 0.0, 0.1, rng)
+        for prec in ("double", "mixed"):
+            for n in (100, 130):  # one tile, two tiles
+                x = np.tile(model.x0, (n, 1))
+                kernel.propagate_barrier(
+                    x, 0.0, 0.1, rng, H=H, w=w, c_start=c, c_end=c, mu=1.0, k=1.0, p=1.0,
+                    precision=prec,
+                )  # fmt: skip
+        cpfw.simulate(model, rng=0)
+    assert seen[:2] == [1, TWO]
+    assert seen[2:6] == [1, TWO, 1, TWO]
+    assert set(seen[6:]) == {1}  # simulate: one particle a window
+
+
+def test_openmp_threads_sleep_when_idle_unless_the_user_says_otherwise():
+    import os
+    import subprocess
+    import sys
+
+    code = "import os, cpfw; print(os.environ['OMP_WAIT_POLICY'])"
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    got = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert got.stdout.strip() == "PASSIVE"
+    env["OMP_WAIT_POLICY"] = "ACTIVE"
+    got = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert got.stdout.strip() == "ACTIVE"
