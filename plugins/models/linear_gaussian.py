@@ -94,6 +94,10 @@ class LinearGaussian(SDEModel):
     def diffusion(self, x: np.ndarray, t: float) -> np.ndarray:
         return self.B
 
+    def drift_jacobian(self, x: np.ndarray, t: float) -> np.ndarray:
+        """da/dx = A at every state of ``x`` (N, d_x); returns (N, d_x, d_x) (read by ``ekf``)."""
+        return np.broadcast_to(self.A, (x.shape[0],) + self.A.shape)
+
     def sample_prior(self, n: int, rng: np.random.Generator) -> np.ndarray:
         return self.m0 + rng.standard_normal((n, self.d_x)) @ self._chol_P0.T
 

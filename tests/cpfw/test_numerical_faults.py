@@ -33,7 +33,13 @@ FILTERS = {
     "etkf": ("etkf", {}),
     "letkf": ("letkf", {}),
     "filterpy_enkf": ("filterpy_enkf", {}),
+    "ekf": ("ekf", {"h": 0.01}),
+    "ukf": ("ukf", {"h": 0.01}),
 }
+#: Gaussian filters: no particles, no N; ``kalman`` needs a linear model (its faults are tested in
+#: tests/plugins/filters/test_gaussian.py)
+GAUSSIAN = ("ekf", "ukf")
+LINEAR_ONLY = ("kalman",)
 ENSEMBLE = ("enkf", "etkf", "letkf")
 PARTICLE = ("bootstrap", "auxiliary", "constrained", "rejection")
 TAKES_CONSTRAINT = ("bootstrap", "auxiliary", "enkf", "etkf", "letkf")
@@ -43,7 +49,7 @@ def test_every_registered_filter_is_covered():
     # the filters of the cpfw distribution (other tests register test doubles of their own)
     registered = {e.name for e in cpfw.plugins()["filters"] if e.provider.startswith("cpfw ")}
     assert {"bootstrap", "enkf"} <= registered
-    assert registered <= {name for name, _ in FILTERS.values()}, registered
+    assert registered <= {name for name, _ in FILTERS.values()} | set(LINEAR_ONLY), registered
 
 
 @pytest.fixture(scope="module")
@@ -56,6 +62,10 @@ def case():
 def run(label, model, zs, **extra):
     name, params = FILTERS[label]
     params = {**params, **extra}
+    if label in GAUSSIAN:
+        out = cpfw.make_filter(name, model, rng=5, **params).batch_filter(zs)
+        out.attrs["label"] = label
+        return out
     f = cpfw.make_filter(name, model, N=N, rng=5, **params)
     out = f.batch_filter(zs, keep_particles=range(1, M + 1))
     out.attrs["label"] = label
@@ -76,6 +86,8 @@ def assert_honest(out) -> np.ndarray:
     total = out.attrs["log_likelihood_total"]
     assert np.isneginf(total) if failed.any() else np.isfinite(total)
     assert out.attrs["n_failed"] == failed.sum()
+    if out.attrs["label"] in GAUSSIAN:
+        return failed
     # the per-step count of non-finite particles/members is exactly what the kept arrays show
     kept_bad = np.array([nonfinite_rows(p).sum() for p in out["particles"].values])
     np.testing.assert_array_equal(out["n_nonfinite"].values, kept_bad)
@@ -130,7 +142,7 @@ def test_diverging_dynamics_fail_the_step_that_diverged(case, label, missing_fir
         zs[:2] = np.nan  # the first steps have no observation: still failed where it diverges
     out = run(label, wild, zs)
     failed = assert_honest(out)
-    assert failed[0] == 1 and out["n_nonfinite"].values[0] > 0
+    assert failed[0] == 1 and (label in GAUSSIAN or out["n_nonfinite"].values[0] > 0)
     assert np.all(failed == 1) and not np.isfinite(out["mean"].values).any()
 
 
