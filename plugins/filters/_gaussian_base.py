@@ -77,13 +77,19 @@ class GaussianFilter(FilterBase):
         observed components (0 when nothing is observed).
     estimates_log_likelihood : bool
         Whether ``log_likelihood`` estimates log p(y) of the stated model: exact for ``kalman``
-        on a linear-Gaussian model; a Gaussian approximation for ``ekf`` and ``ukf``.
+        on a linear-Gaussian model; a Gaussian approximation for ``ekf`` and ``ukf``
+        (docs/method.md#what-the-log-likelihood-estimates); ``log_likelihood_target`` says it in
+        a phrase.
     failed, n_failed
         Whether the last step failed, and how many did (see the module docstring).
     """
 
     name = "gaussian"
     estimates_log_likelihood = False
+    log_likelihood_target = (
+        "the Gaussian approximation's innovation likelihood sum_n log N(y_n; yhat_n, S_n) "
+        "(exact only for a linear-Gaussian model; not log p(y_1:n) of a nonlinear one)"
+    )
 
     def __init__(self, model: Model, *, rng: RngLike = 0, h: float | None = None):
         super().__init__(model, rng=rng)

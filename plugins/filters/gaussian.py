@@ -54,6 +54,7 @@ class KalmanFilter(GaussianFilter):
 
     name = "kalman"
     estimates_log_likelihood = True
+    log_likelihood_target = "log p(y_1:n) of the model (exact: the Kalman filter)"
 
     def __init__(self, model: Model, *, rng: RngLike = 0):
         if not callable(getattr(model, "transition", None)):
