@@ -65,3 +65,14 @@ def test_a_filter_that_does_not_say_claims_nothing():
     letkf = get_registry().get("filters", "letkf").factory
     assert letkf.estimates_log_likelihood is False
     assert "Gaussian approximation" in letkf.log_likelihood_target
+
+
+@pytest.mark.parametrize("name, claims", [("kalman", True), ("ekf", False), ("ukf", False)])
+def test_the_gaussian_filters_say_what_their_log_likelihood_is(lg, name, claims):
+    model, y = lg
+    filt = cpfw.make_filter(name, model)
+    assert filt.estimates_log_likelihood is claims
+    out = filt.batch_filter(y)
+    assert out.attrs["estimates_log_likelihood"] == int(claims)
+    assert out.attrs["log_likelihood_target"] == filt.log_likelihood_target
+    assert filt.log_likelihood_target.startswith("log p(y_1:n) of the model") is claims
