@@ -34,6 +34,7 @@ from .errors import (
 from .hookspecs import hookimpl, hookspec
 from .kernels import make_kernel
 from .metrics import nmse, rmse
+from .observations_io import observations_for, read_observations
 from .protocols import (
     ConstrainedKernel,
     Constraint,
@@ -83,6 +84,8 @@ __all__ = [
     "make_model",
     "make_resampler",
     "nmse",
+    "observations_for",
+    "read_observations",
     "plugins",
     "register",
     "rmse",

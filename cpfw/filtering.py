@@ -223,6 +223,13 @@ class FilterBase:
             return None
         return kept["particles"], np.exp(kept["log_weights"])
 
+    def predictive_sample(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The one-step predictive of the state after the last predict, before y_n is used:
+        members (N, d_x) and normalised weights (N,); None when the filter has no sample (a
+        Gaussian filter: its ``x_prior``, ``P_prior`` say it). docs/method.md#predictive-scores.
+        """
+        return None
+
     def _summary(self) -> dict[str, Any]:
         """Whole-run figures for the Dataset's attributes (after the last step).
 
@@ -243,6 +250,7 @@ class FilterBase:
         zs: Any,
         keep_particles: Iterable[int] | None = None,
         step_callback: Callable[[FilterBase], None] | None = None,
+        predict_callback: Callable[[FilterBase], None] | None = None,
     ) -> xr.Dataset:
         """Filter y_1..y_M and return the results Dataset (docs/architecture.md#results).
 
@@ -257,6 +265,10 @@ class FilterBase:
             Called after every update (before the next predict), e.g. a
             :class:`cpfw.scores.ScoreCollector` scoring :meth:`weighted_sample` against the truth
             without keeping the particle history.
+        predict_callback : callable ``(filter) -> None``, optional
+            Called after every predict (before the update uses y_n), e.g. a
+            :class:`cpfw.predictive.PredictiveCollector` scoring :meth:`predictive_sample`
+            against the observation (docs/method.md#predictive-scores).
 
         Returns
         -------
@@ -282,6 +294,8 @@ class FilterBase:
         for n in range(M):
             zn = z[n]
             self.predict(zn)
+            if predict_callback is not None:
+                predict_callback(self)
             self.update(zn)
             if step_callback is not None:
                 step_callback(self)

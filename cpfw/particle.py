@@ -420,6 +420,24 @@ class ParticleFilter(FilterBase):
         rec.update(self.diagnostics)
         return rec
 
+    def predictive_sample(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """After predict: the moved particles with the predictive weights (those of ``x_prior``,
+        times a proposal's log-weight, e.g. the guided barrier's Girsanov weight), particles of
+        weight 0 left out; None when no particle is left (docs/method.md#predictive-scores)."""
+        logw = self._prior_logw
+        if logw is None:
+            return None
+        if self._proposal_logw is not None:
+            with np.errstate(invalid="ignore"):
+                logw = logw + np.asarray(self._proposal_logw, dtype=float)
+            logw = np.where(np.isnan(logw), -np.inf, logw)
+            if not np.isfinite(logw).any():
+                return None
+            logw = log_normalise(logw)[0]
+        w = np.exp(logw)
+        keep = w > 0
+        return self.particles[keep], w[keep] / w[keep].sum()
+
     def _kept(self) -> dict[str, np.ndarray]:
         particles, logw = self._kept_src
         return {"particles": particles, "log_weights": logw}

@@ -98,10 +98,13 @@ def validate(spec: Spec) -> None:
     pt = spec.output.get("particle_times") if spec.output.get("keep") == "particles" else None
     for mp in spec.model_points():
         try:
-            model, _ = _dry_model(spec, mp)
+            # observations from a file: read and checked against the model's window and d_y
+            model, _ = make_data(spec, mp, 0) if spec.data else _dry_model(spec, mp)
         except ParameterError as exc:
             if isinstance(exc, SpecError):
                 raise
+            if exc.parameter.startswith("data."):
+                raise SpecError(exc.parameter, f"{exc} {spec.locate(('data', 'file'))}") from None
             raise SpecError(
                 f"model.{exc.parameter}", f"{exc} {spec.locate(('model', exc.parameter))}"
             ) from None

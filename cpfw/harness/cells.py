@@ -111,6 +111,10 @@ def make_data(spec: Spec, model_point: tuple[int, ...], run: int):
 
     model_ss, sim_ss = data_streams(spec.seed, model_point, run)
     name, params = spec.model_params(model_point)
+    if spec.data:  # observations from a file: no truth (docs/user-guide.md#your-own-data)
+        from .observed import observed_model
+
+        return observed_model(spec, name, params, lambda: np.random.default_rng(model_ss))
     model = cpfw.make_model(name, rng=np.random.default_rng(model_ss), **params)
     data = cpfw.simulate(model, rng=np.random.default_rng(sim_ss))
     return model, data
@@ -207,53 +211,18 @@ def run_cell(spec_json: str, key: CellKey, threads: int = 1) -> xr.Dataset:
 
 
 def _run_cell(spec_json: str, key: CellKey) -> xr.Dataset:
-    from ..metrics import nmse, rmse
-
     spec = _spec(spec_json)
     ensure_plugins(spec.plugins, spec.import_path())
-    keep = spec.output["keep"]
     t_start = time.perf_counter()
     try:
         model, data = make_data(spec, key.model_point, key.run)
-        times = model.times[1:]
         compile_time = warm_up(spec, key, model, data)
-        truth = data["truth"].sel(time=times, method="nearest", tolerance=1e-9)
-        collector = ScoreCollector(truth.values, score_stream(spec.seed, key))
-        t0 = time.perf_counter()
-        filt = make_filter_for(spec, key, model)
-        kp = spec.output.get("particle_times") if keep == "particles" else None
-        extra = {"keep_particles": kp} if kp else {}  # a plugin's batch_filter(zs) is enough
-        if _takes_step_callback(filt):
-            extra["step_callback"] = collector
-        # else: a third-party filter without the hook gets no calibration scores (NaN), no error
-        out = filt.batch_filter(data["y"], **extra)
-        runtime = time.perf_counter() - t0 - collector.seconds
-        ds = xr.Dataset(coords={"time": times})
-        ds["nmse"] = nmse(out["mean"], data["truth"])
-        ds["rmse"] = ("time", rmse(out["mean"], data["truth"]))
-        ess = out["ess"].values if "ess" in out else np.full(times.size, np.nan)
-        ds["ess"] = ("time", np.asarray(ess, dtype=float))
-        ds["runtime"] = runtime
-        ds["n_collapsed"] = int(out["failed"].sum()) if "failed" in out else 0
-        reason = _nonfinite_reason(out, float(ds["nmse"]))
-        ds["failed"] = np.int8(bool(reason))
-        ds["error"] = reason
-        ds = ds.merge(collector.dataset())  # crps, crps_time, coverage, rank_hist
-        ds["log_likelihood"] = float(out.attrs.get("log_likelihood_total", np.nan))
-        # whether that number estimates log p(y_1:M) of the model (a filter that does not say: no)
-        ds["estimates_log_likelihood"] = np.int8(int(out.attrs.get("estimates_log_likelihood", 0)))
-        ds["compile_time"] = compile_time
-        if keep in ("estimates", "particles"):
-            ds = ds.assign_coords(state=np.arange(model.d_x))
-            ds["mean"] = (("time", "state"), out["mean"].values)
-            ds["var"] = (("time", "state"), out["var"].values)
-            ds["truth"] = (("time", "state"), truth.values)
-        if kp:
-            ds = ds.assign_coords(kept_time=out["kept_time"].values)
-            ds["particles"] = (("kept_time", "particle", "state"), out["particles"].values)
-            ds["log_weights"] = (("kept_time", "particle"), out["log_weights"].values)
-            tk = data["truth"].sel(time=out["kept_time"], method="nearest", tolerance=1e-9)
-            ds["truth_kept"] = (("kept_time", "state"), tk.values)
+        if "truth" not in data:  # observations from a file
+            from .observed import observed_cell
+
+            ds = observed_cell(spec, key, model, data, compile_time)
+        else:
+            ds = _truth_cell(spec, key, model, data, compile_time)
     except Exception:
         ds = xr.Dataset()
         ds["nmse"] = np.nan
@@ -269,4 +238,50 @@ def _run_cell(spec_json: str, key: CellKey) -> xr.Dataset:
         filter_point=json.dumps(list(key.filter_point)),
         spec_hash=spec.hash,
     )
+    return ds
+
+
+def _truth_cell(spec: Spec, key: CellKey, model, data: xr.Dataset, compile_time: float):
+    """The Dataset of a cell on simulated data (scored against the truth)."""
+    from ..metrics import nmse, rmse
+
+    keep = spec.output["keep"]
+    times = model.times[1:]
+    truth = data["truth"].sel(time=times, method="nearest", tolerance=1e-9)
+    collector = ScoreCollector(truth.values, score_stream(spec.seed, key))
+    t0 = time.perf_counter()
+    filt = make_filter_for(spec, key, model)
+    kp = spec.output.get("particle_times") if keep == "particles" else None
+    extra = {"keep_particles": kp} if kp else {}  # a plugin's batch_filter(zs) is enough
+    if _takes_step_callback(filt):
+        extra["step_callback"] = collector
+    # else: a third-party filter without the hook gets no calibration scores (NaN), no error
+    out = filt.batch_filter(data["y"], **extra)
+    runtime = time.perf_counter() - t0 - collector.seconds
+    ds = xr.Dataset(coords={"time": times})
+    ds["nmse"] = nmse(out["mean"], data["truth"])
+    ds["rmse"] = ("time", rmse(out["mean"], data["truth"]))
+    ess = out["ess"].values if "ess" in out else np.full(times.size, np.nan)
+    ds["ess"] = ("time", np.asarray(ess, dtype=float))
+    ds["runtime"] = runtime
+    ds["n_collapsed"] = int(out["failed"].sum()) if "failed" in out else 0
+    reason = _nonfinite_reason(out, float(ds["nmse"]))
+    ds["failed"] = np.int8(bool(reason))
+    ds["error"] = reason
+    ds = ds.merge(collector.dataset())  # crps, crps_time, coverage, rank_hist
+    ds["log_likelihood"] = float(out.attrs.get("log_likelihood_total", np.nan))
+    # whether that number estimates log p(y_1:M) of the model (a filter that does not say: no)
+    ds["estimates_log_likelihood"] = np.int8(int(out.attrs.get("estimates_log_likelihood", 0)))
+    ds["compile_time"] = compile_time
+    if keep in ("estimates", "particles"):
+        ds = ds.assign_coords(state=np.arange(model.d_x))
+        ds["mean"] = (("time", "state"), out["mean"].values)
+        ds["var"] = (("time", "state"), out["var"].values)
+        ds["truth"] = (("time", "state"), truth.values)
+    if kp:
+        ds = ds.assign_coords(kept_time=out["kept_time"].values)
+        ds["particles"] = (("kept_time", "particle", "state"), out["particles"].values)
+        ds["log_weights"] = (("kept_time", "particle"), out["log_weights"].values)
+        tk = data["truth"].sel(time=out["kept_time"], method="nearest", tolerance=1e-9)
+        ds["truth_kept"] = (("kept_time", "state"), tk.values)
     return ds

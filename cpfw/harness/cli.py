@@ -4,6 +4,7 @@
                                  [--scheduler-timeout S] [--workers N] [--threads T] [--quiet]
                                  [--retry-failed]
                                  [--check | --update-expected]
+    cpfw filter spec.toml --data FILE --out DIR [--time COL] [--columns A,B] [exec options]
     cpfw plot DIR
     cpfw reproduce erdogan2026 [--quick] [--out DIR] [--executor ...] [--quiet]
                                [--check | --update-expected [--from DIR]]
@@ -171,6 +172,53 @@ def _cmd_run(args) -> int:
     return max(status, _expected_step(args, args.spec, spec, ds, args.out))
 
 
+def _data_spec(args):
+    """The spec of ``cpfw filter``: the file's [data] table with ``--data`` (and ``--time``,
+    ``--columns``) in place of its file."""
+    from pathlib import Path
+
+    from .spec import Spec, load_spec
+
+    spec = load_spec(args.spec)
+    d = spec.to_dict()
+    data = {k: v for k, v in spec.data.items() if k not in ("file", "sha256")}
+    data["file"] = str(Path(args.data).resolve())
+    if args.time is not None:
+        data["time"] = args.time
+    if args.columns is not None:
+        data["columns"] = [c.strip() for c in args.columns.split(",") if c.strip()]
+    d["data"] = data
+    return Spec.from_dict(d, source=spec.source)
+
+
+def predictive_table(ds) -> list[str]:
+    """Rows of the predictive scores per filter (means over runs and sweep points)."""
+    names = ("pred_log_density", "crps_obs", "innovation_mean", "innovation_var")
+    head = f"{'filter':>12} {'log p(y)':>12} {'CRPS':>10} {'innov mean':>11} {'innov var':>10}"
+    rows = [head]
+    other = [d for d in ds["crps_obs"].dims if d != "filter"]
+    for f in ds["filter"].values:
+        vals = [float(ds[v].sel(filter=f).mean(other, skipna=False)) for v in names]
+        rows.append(
+            f"{str(f):>12} {vals[0]:>12.6g} {vals[1]:>10.4g} {vals[2]:>11.3f} {vals[3]:>10.3f}"
+        )
+    return rows
+
+
+def _cmd_filter(args) -> int:
+    from . import compare, last_summary
+
+    spec = _data_spec(args)
+    ds = compare(spec, out=args.out, **_exec_kwargs(args))
+    status = _report(args.out, last_summary, _failed_lines(ds, limit=1))
+    for line in predictive_table(ds):
+        print(line)
+    print(
+        "log p(y): nan where the filter's log-likelihood is not an estimate of log p(y) of the model"
+    )
+    return status
+
+
 def _cmd_plot(args) -> int:
     from .reproduce import plot_any
 
@@ -283,6 +331,30 @@ def _add_commands(sub) -> None:
     _add_exec_args(r)
     _add_expected_args(r)
     r.set_defaults(func=_cmd_run)
+    f = sub.add_parser(
+        "filter",
+        help="run every filter of a spec on observations read from a file",
+        description=(
+            "Filter the observations in --data (netCDF, CSV or Parquet; a time column plus one "
+            "column per component of y, NaN or an empty cell for a missing value) with every "
+            "filter of the spec, into --out. The scores are predictive (no truth): the "
+            "one-step-ahead log density, the CRPS of the observations, the normalised "
+            "innovations' mean and variance, and the ESS. The spec's model sets the window "
+            "(t_0, t_M] that the file's times must lie in; its [data] table, if any, gives the "
+            "other options. Trusted like code (see cpfw run)."
+        ),
+        epilog=EXIT_STATUS_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    f.add_argument("spec", help="the experiment spec, a TOML file")
+    f.add_argument("--data", required=True, metavar="FILE", help="the observations file")
+    f.add_argument("--out", required=True, help="output directory (a rerun resumes it)")
+    f.add_argument("--time", default=None, metavar="COL", help="the time column (default: time)")
+    f.add_argument(
+        "--columns", default=None, metavar="A,B", help="observation columns, in the order of y"
+    )
+    _add_exec_args(f)
+    f.set_defaults(func=_cmd_filter)
     p = sub.add_parser("plot", help="draw the figures of an experiment directory (PNG)")
     p.add_argument(
         "dir",

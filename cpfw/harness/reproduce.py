@@ -58,6 +58,8 @@ def plot_dir(out: str | Path, prefix: str = "") -> list[Path]:
 
     out = Path(out)
     spec = read_dir_spec(out)
+    if spec.data:  # observations from a file: no truth, predictive figures
+        return plot_observed(out, spec, prefix)
     res = load(out)
     paths: list[Path] = []
     dims = spec.dims
@@ -121,6 +123,34 @@ def plot_dir(out: str | Path, prefix: str = "") -> list[Path]:
         )
         paths.append(p)
     return paths
+
+
+def plot_observed(out: Path, spec, prefix: str = "") -> list[Path]:
+    """``predictive.png`` (bands over the observations) and ``innovations.png`` of an experiment
+    on observed data, for run 0 at the last value of every sweep dim; failed cells left out."""
+    from ..errors import ParameterError
+    from ..predictive_plot import innovation_histogram, predictive_bands
+    from .store import open_cell
+
+    at = {d: spec.sweeps[d].values[-1] for d in spec.dims}
+    cells = {}
+    for label in spec.filters:
+        point = {d: v for d, v in at.items() if d in spec.model_dims + spec.filter_dims(label)}
+        try:
+            c = open_cell(out, label, 0, **point)
+        except ParameterError:  # not computed
+            continue
+        with c:
+            if int(c["failed"]) == 0 and "pred_lo" in c:
+                cells[label] = c.load()
+    if not cells:
+        return []
+    pre = f"{prefix}_" if prefix else ""
+    where = out.parent if prefix else out
+    title = spec.title
+    bands = where / f"{pre}predictive.png"
+    predictive_bands(cells, bands, title=title)
+    return [bands, innovation_histogram(cells, where / f"{pre}innovations.png")]
 
 
 def plot_any(path: str | Path, *, name: str = "DIR") -> list[Path]:

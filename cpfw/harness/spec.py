@@ -86,6 +86,7 @@ TOP_KEYS = (
     "expected",
     "tune",
     "base_dir",
+    "data",
 )
 OUTPUT_KEYS = ("keep", "particle_times")
 PLOT_KEYS = ("nmse_vs", "rmse_at", "kde")
@@ -203,6 +204,10 @@ class Spec:
         references are imported, and against which a relative ``[data] file`` is read (a TOML
         spec: its own directory unless it says otherwise; docs/user-guide.md#spec-references).
         Not in the spec hash.
+    data : dict
+        Observations from a file instead of simulated data (:mod:`cpfw.harness.observed`):
+        ``file``, optional ``time``, ``columns``, ``variable``, ``format``; the file's SHA-256 is
+        recorded as ``sha256`` and enters the spec hash (its path does not).
     """
 
     model: dict
@@ -216,6 +221,7 @@ class Spec:
     expected: dict = field(default_factory=dict)
     tune: dict = field(default_factory=dict)
     base_dir: str | None = None
+    data: dict = field(default_factory=dict)
     source: str | None = field(default=None, repr=False, compare=False)
     _locator: _Locator | None = field(default=None, repr=False, compare=False)
 
@@ -389,6 +395,7 @@ class Spec:
                         ("plot", "kde", key), f"unknown key; accepted: {', '.join(KDE_KEYS)}"
                     )
         self.tune = self._table(("tune",), self.tune)
+        self._validate_data()
         self._sweeps = self._collect_sweeps()
         if "nmse_vs" in self.plot and self.plot["nmse_vs"] not in self.dims:
             raise self._err(
@@ -398,6 +405,34 @@ class Spec:
         from .expected import validate_expected
 
         self.expected = validate_expected(self, self.expected)
+
+    def _validate_data(self) -> None:
+        """The [data] table: keys and types; the file's SHA-256 recorded when not given."""
+        from .observed import DATA_KEYS, data_path
+
+        self.data = self._table(("data",), self.data)
+        if not self.data:
+            return
+        for key in self.data:
+            if key not in DATA_KEYS:
+                raise self._err(("data", key), f"unknown key; accepted: {', '.join(DATA_KEYS)}")
+        if "file" not in self.data:
+            raise self._err(("data", "file"), 'the [data] table needs file = "<path>"')
+        for key in ("file", "time", "variable", "format", "sha256"):
+            if key in self.data:
+                self._str(("data", key), self.data[key])
+        cols = self.data.get("columns")
+        if cols is not None and not (
+            isinstance(cols, list) and cols and all(isinstance(c, str) and c for c in cols)
+        ):
+            raise self._err(("data", "columns"), f"expected a list of column names, got {cols!r}")
+        if "sha256" not in self.data:
+            from ..observations_io import file_sha256
+
+            path = data_path(self)
+            if not path.is_file():
+                raise self._err(("data", "file"), f"{path}: no such file")
+            self.data["sha256"] = file_sha256(path)
 
     def _collect_sweeps(self) -> dict[str, Sweep]:
         sweeps: dict[str, Sweep] = {}
@@ -611,6 +646,8 @@ class Spec:
             d["tune"] = copy.deepcopy(self.tune)
         if self.base_dir is not None:
             d["base_dir"] = self.base_dir
+        if self.data:
+            d["data"] = copy.deepcopy(self.data)
         return to_jsonable(d)
 
     def to_json(self) -> str:
@@ -624,6 +661,8 @@ class Spec:
         d.pop("plot")
         d.pop("tune", None)
         d.pop("base_dir", None)
+        if "data" in d:  # the file's content (sha256) decides the numbers, not its path
+            d["data"] = {k: v for k, v in d["data"].items() if k != "file"}
         return d
 
     @property

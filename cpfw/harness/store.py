@@ -32,6 +32,7 @@ from ..errors import CpfwError, ParameterError, StorageError
 from ..results import cf_attrs
 from .cells import CellKey
 from .filter_coords import filter_coords
+from .observed import PREDICTIVE, PREDICTIVE_TIME, add_predictive, data_attrs
 from .scoring import SCORES, add_scores
 from .spec import Spec
 
@@ -49,7 +50,12 @@ __all__ = [
     "read_dir_spec",
 ]
 
-METRICS = ("nmse", "rmse", "ess", "runtime", "failed", "n_collapsed", "error") + SCORES
+METRICS = (
+    ("nmse", "rmse", "ess", "runtime", "failed", "n_collapsed", "error")
+    + SCORES
+    + PREDICTIVE
+    + PREDICTIVE_TIME
+)
 
 
 class SpecMismatchError(CpfwError):
@@ -293,6 +299,8 @@ def assemble(spec: Spec, cells: Mapping[CellKey, xr.Dataset]) -> xr.Dataset:
         },
     )
     ds = add_scores(ds, spec, cells)  # crps, coverage, rank_hist, log_likelihood, ...
+    if spec.data:  # observations from a file: the predictive scores
+        ds = add_predictive(ds, spec, cells)
     ds = ds.assign_coords(filter_coords(spec))  # plugin, constraint, N, kernel along filter
     for name, (long_name, units) in _ATTRS.items():
         ds[name].attrs.update(long_name=long_name, units=units)
@@ -308,6 +316,8 @@ def assemble(spec: Spec, cells: Mapping[CellKey, xr.Dataset]) -> xr.Dataset:
     ds.attrs["filters"] = json.dumps(
         {k: v.get("filter") for k, v in spec.filters.items()}, sort_keys=True
     )
+    if spec.data:
+        ds.attrs.update(data_attrs(spec))
     return ds
 
 

@@ -198,6 +198,13 @@ class EnsembleFilter(FilterBase):
     def P_post(self) -> np.ndarray:
         return self._cov(self._P_post_src)
 
+    def predictive_sample(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """After predict: the forecast members, weights 1/N (None when a member is not finite)."""
+        E = self.ensemble
+        if not np.all(np.isfinite(E)):
+            return None
+        return E, np.full(E.shape[0], 1.0 / E.shape[0])
+
     # -- forecast ------------------------------------------------------------------------------
     def predict(self, z_next: np.ndarray | None = None) -> None:
         """Move the members to t_{n+1} through K (or K^ with a constraint, which reads ``z_next``)."""

@@ -77,3 +77,16 @@ def test_fast_mode_leaves_the_figure_open_and_writes_nothing(name, tmp_path, mon
         assert list(tmp_path.iterdir()) == []
     finally:
         plt.close("all")
+
+
+def test_nile_own_data_runs_the_whole_path_from_a_file(tmp_path):
+    """A real data set (statsmodels ships it) written to CSV, read back through a spec's [data]
+    table, three filters, predictive scores and the figures; the Kalman filter's log p(y) is
+    statsmodels' Kalman filter's to 1e-8."""
+    out = load("plot_nile_own_data").main(["--quick", "--out", str(tmp_path)])
+    assert abs(out["kf"] - out["statsmodels"]) < 1e-8 * abs(out["statsmodels"])
+    res = out["res"]
+    assert res.sizes["time"] == 100 and int(res["failed"].sum()) == 0
+    assert set(out["pngs"]) == {"predictive.png", "innovations.png"}
+    assert (tmp_path / "run" / "predictive.png").stat().st_size > 20_000
+    plt.close("all")
