@@ -41,6 +41,7 @@ from .protocols import (
     PluginSpec,
     Propagation,
     Resampler,
+    Smoother,
     Window,
 )
 from .registry import get_registry, plugins, register, unregister
@@ -64,6 +65,7 @@ __all__ = [
     "PluginSpec",
     "Propagation",
     "Resampler",
+    "Smoother",
     "StorageError",
     "StorageWarning",
     "UnknownNameError",
@@ -79,6 +81,7 @@ __all__ = [
     "make_kernel",
     "make_model",
     "make_resampler",
+    "make_smoother",
     "nmse",
     "plugins",
     "register",
@@ -110,6 +113,12 @@ def make_constraint(name: str, **params: Any) -> Constraint:
 def make_resampler(name: str, **params: Any) -> Resampler:
     """The resampler plugin ``name``: a callable ``(weights, rng) -> ancestor indices``."""
     return get_registry().make("resamplers", name, **params)
+
+
+def make_smoother(name: str, filter: Filter, **params: Any) -> Smoother:
+    """The smoother plugin ``name`` ("rts", "ffbs", "fixed_lag") on a fresh ``filter``;
+    ``.smooth(zs)`` returns the smoothed means, variances and draws (docs/method.md#smoothers)."""
+    return get_registry().make("smoothers", name, filter, **params)
 
 
 def __getattr__(name: str) -> Any:

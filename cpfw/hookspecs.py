@@ -22,6 +22,7 @@ KINDS = {
     "constraints": "cpfw_constraints",
     "filters": "cpfw_filters",
     "resamplers": "cpfw_resamplers",
+    "smoothers": "cpfw_smoothers",
 }
 
 
@@ -45,3 +46,7 @@ class CpfwSpecs:
     @hookspec
     def cpfw_resamplers(self) -> list[PluginSpec]:
         """Resamplers: factory ``(**params) -> Resampler``."""
+
+    @hookspec
+    def cpfw_smoothers(self) -> list[PluginSpec]:
+        """Smoothers: factory ``(filter, **params) -> Smoother`` (``smooth(zs) -> Dataset``)."""

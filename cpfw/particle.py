@@ -170,6 +170,8 @@ class ParticleFilter(FilterBase):
         self._nonfinite: np.ndarray | None = None  # (N,) bool after a move that produced some
         self._prior_logw: np.ndarray | None = self._uniform_logw
         self._kept_src = (self.particles, self.log_weights)
+        self._history: dict[str, list] | None = None  # opt-in: keep_history()
+        self._parents: np.ndarray | None = None  # ancestors drawn since the last recorded step
         self._set_estimate(prior=True, post=True)
 
     # -- what the log-likelihood is ----------------------------------------------------------------
@@ -391,6 +393,8 @@ class ParticleFilter(FilterBase):
             self.x_post, self._post_src = self.x, self._src
         self.log_likelihood_total += self.log_likelihood
         self._kept_src = (self.particles, self.log_weights)
+        if self._history is not None:
+            self._record_history()
         if resample is None:
             resample = self._resample_due(z)
         if resample:
@@ -399,7 +403,37 @@ class ParticleFilter(FilterBase):
     def _ancestors(self, w: np.ndarray) -> np.ndarray:
         """The resampler's ancestor indices for normalised weights ``w`` (N,), checked: N
         integers in [0, N), else a ParameterError naming the resampler."""
-        return check_ancestors(self.resampler(w, self.rng), self.N, self._resampler_label)
+        idx = check_ancestors(self.resampler(w, self.rng), self.N, self._resampler_label)
+        if self._history is not None:  # the genealogy: compose with any earlier draw
+            self._parents = idx if self._parents is None else self._parents[idx]
+        return idx
+
+    # -- the particle history (opt-in, for the smoothers) ---------------------------------------
+    def keep_history(self) -> None:
+        """Record, from now on, every step's particles, log-weights and ancestors (the
+        genealogy) for the particle smoothers (docs/method.md#smoothers); call before the first
+        step. Costs M N (d_x + 2) numbers."""
+        if self.n != 0:
+            raise RuntimeError("keep_history() must be called before the first step")
+        self._history = {"particles": [], "log_weights": [], "ancestors": []}
+        self._parents = None
+
+    def _record_history(self) -> None:
+        h = self._history
+        h["particles"].append(np.array(self.particles, copy=True))
+        h["log_weights"].append(np.array(self.log_weights, copy=True))
+        parents = np.arange(self.N) if self._parents is None else self._parents
+        h["ancestors"].append(parents)
+        self._parents = None
+
+    def history(self) -> dict[str, np.ndarray]:
+        """The recorded steps n = 1..(current): ``particles`` (n, N, d_x) and normalised
+        ``log_weights`` (n, N) after each update, before resampling, and ``ancestors`` (n, N):
+        row k gives, for each particle of step k, the index of its parent among step k - 1's
+        particles (row 0: among the initial sample). See :meth:`keep_history`."""
+        if self._history is None:
+            raise RuntimeError("no history: call keep_history() before the first step")
+        return {k: np.array(v) for k, v in self._history.items()}
 
     def _resample(self) -> None:
         idx = self._ancestors(self._w)

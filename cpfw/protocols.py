@@ -207,6 +207,20 @@ class Filter(Protocol):
     def batch_filter(self, zs: Any, **kwargs: Any) -> Any: ...
 
 
+@runtime_checkable
+class Smoother(Protocol):
+    """A smoother built on a fresh filter (docs/method.md#smoothers).
+
+    ``smooth(zs)`` runs the filter forward on the observations and a backward pass, and returns an
+    ``xarray.Dataset`` with the smoothed ``mean`` and ``var`` (time, state), ``draws`` (draw,
+    time, state), and the filter's ``filter_mean``, ``filter_var`` and ``log_likelihood``.
+    """
+
+    filter: Filter
+
+    def smooth(self, zs: Any) -> Any: ...
+
+
 @dataclass(frozen=True)
 class PluginSpec:
     """What a hook returns for one plugin: its name, a factory and a one-line description."""

@@ -6,7 +6,7 @@ flow's sensitivity Phi) and :meth:`GaussianFilter._innovation` (the predicted ob
 covariance and the state-observation cross-covariance). Everything else is shared: the start at
 N(m_0, P_0), the update with the NaN components of z left out, the Gaussian innovation
 log-likelihood, the failure bookkeeping and the per-step history the RTS smoother reads
-(docs/method.md#gaussian-filters).
+(docs/method.md#gaussian-filters, docs/method.md#smoothers).
 
 Failures (docs/architecture.md#failures) are recorded, never raised: a prediction that is not
 finite, or an innovation covariance that is not positive definite (its Cholesky factorisation

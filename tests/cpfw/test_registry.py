@@ -27,7 +27,14 @@ def _plugin_module(kind_hook: str, name: str, factory, description="a test plugi
 
 def test_builtin_plugins_come_from_entry_points():
     listing = cpfw.plugins()
-    assert set(listing) == {"models", "schemes", "constraints", "filters", "resamplers"}
+    assert set(listing) == {
+        "models",
+        "schemes",
+        "constraints",
+        "filters",
+        "resamplers",
+        "smoothers",
+    }
     models = {p.name: p for p in listing["models"]}
     assert {"lorenz96", "linear_gaussian"} <= set(models)
     assert "cpfw" in models["lorenz96"].provider  # the distribution, via the entry point

@@ -18,10 +18,11 @@ class JointGaussian:
     """The joint law of the states at t_1..t_M and the observed components of ``ys`` (M, d_y).
 
     ``model`` is a ``linear_gaussian`` or ``ornstein_uhlenbeck`` model (A, B, H, R, m0, P0,
-    times; an OU model's mean ``mu``).
+    times; an OU model's mean ``mu``). ``transition(dt) -> (F, Q)`` replaces the exact one (e.g.
+    one Euler step, F = I + dt A, Q = dt B B^T; then mu must be 0).
     """
 
-    def __init__(self, model, ys: np.ndarray):
+    def __init__(self, model, ys: np.ndarray, transition=None):
         A, B, H, R = model.A, model.B, model.H, model.R
         d, M = model.d_x, model.times.size - 1
         mu = getattr(model, "mu", np.zeros(d))
@@ -29,8 +30,12 @@ class JointGaussian:
         # means and covariances of X(t_0..t_M), recursively on the exact transitions
         Fs, mean, cov = [], [np.asarray(model.m0, float)], [np.asarray(model.P0, float)]
         for n in range(M):
-            F = expm(A * (model.times[n + 1] - model.times[n]))
-            Q = P_inf - F @ P_inf @ F.T
+            dt = model.times[n + 1] - model.times[n]
+            if transition is None:
+                F = expm(A * dt)
+                Q = P_inf - F @ P_inf @ F.T
+            else:
+                F, Q = transition(dt)
             Fs.append(F)
             mean.append(mu + F @ (mean[-1] - mu))
             cov.append(F @ cov[-1] @ F.T + Q)
