@@ -23,9 +23,9 @@ and a third-party constraint can import them from ``cpfw_plugins.constraints.set
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import truncnorm
 
 from cpfw.errors import ParameterError
+from cpfw.truncnorm import truncnorm_rows
 from cpfw.validation import check_matrix, check_positive, check_spd, check_vector
 
 __all__ = [
@@ -127,8 +127,9 @@ class Box(ConstraintSet):
         """n draws of the product of truncated normals N(mean_i, std_i^2) restricted to the box.
 
         This is 1_box N(mean, diag(std^2)) / N(mean, diag(std^2))(box) exactly, drawn coordinate by
-        coordinate with ``scipy.stats.truncnorm`` (inverse-CDF, no rejection); a coordinate with
-        std 0 is the point mean_i (which must lie in the box). Returns (n, d_x).
+        coordinate by exact rejection samplers in per-row streams seeded from ``rng``
+        (:mod:`cpfw.truncnorm`, docs/method.md#truncated-prior; O(1) memory a draw); a coordinate
+        with std 0 is the point mean_i (which must lie in the box). Returns (n, d_x).
         """
         m = check_vector("mean", mean, self.d_x)
         s = check_vector("std", std, self.d_x)
@@ -142,12 +143,7 @@ class Box(ConstraintSet):
                 raise ParameterError("prior_box", "a zero-variance prior coordinate lies outside")
             out[:, pt] = m[pt]
         if np.any(live):
-            ml, sl = m[live], s[live]
-            a = (self.lower[live] - ml) / sl
-            b = (self.upper[live] - ml) / sl
-            out[:, live] = truncnorm.rvs(
-                a, b, loc=ml, scale=sl, size=(n, int(live.sum())), random_state=rng
-            )
+            truncnorm_rows(m, s, self.lower, self.upper, live, out, rng)
         return out
 
 
