@@ -21,6 +21,7 @@ from .errors import (
     CpfwError,
     DuplicatePluginError,
     LockedError,
+    MissingDependencyError,
     NumericalError,
     ParameterError,
     PluginError,
@@ -51,6 +52,7 @@ from .simulate import simulate
 __all__ = [
     "__version__",
     "CpfwError",
+    "MissingDependencyError",
     "ConstrainedKernel",
     "Constraint",
     "DuplicatePluginError",

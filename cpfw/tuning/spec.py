@@ -136,7 +136,7 @@ class TuneSpec:
         """Check the ``[tune]`` table of ``spec``; a :class:`SpecError` names the key and line."""
         spec = load_spec(spec)
         err = spec._err
-        ensure_plugins(spec.plugins)
+        ensure_plugins(spec.plugins, spec.import_path())
         spec.check_plugins()  # plugin names first: a tuned key is checked against its plugin
         t = dict(spec.tune)
         if not t:
