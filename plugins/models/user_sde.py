@@ -53,6 +53,8 @@ from cpfw.protocols import PluginSpec
 from cpfw.rng import RngLike, as_generator
 from cpfw.validation import check_int, check_nonnegative, check_positive, check_vector
 
+from ._user_checks import _shape_error, central_dx, check_derivative, probe
+
 __all__ = ["UserSDE", "qualified_name"]
 
 
@@ -63,28 +65,10 @@ def qualified_name(fn: Any) -> str:
     return f"{mod}.{qual}"
 
 
-def _shape_error(name: str, expected: tuple, got: Any) -> ParameterError:
-    shape = getattr(got, "shape", None)
-    got_txt = f"shape {tuple(shape)}" if shape is not None else f"{type(got).__name__} {got!r}"
-    return ParameterError(
-        name, f"on a probe batch of 3 states returned {got_txt}; expected shape {expected}"
-    )
-
-
 def _probe(name: str, fn: Callable, args: tuple, expected: tuple) -> np.ndarray:
-    """Call a user function on the probe batch and check the shape of what it returns."""
-    if not callable(fn):
-        raise ParameterError(name, f"must be a callable, got {fn!r}")
-    try:
-        out = fn(*args)
-    except Exception as exc:
-        raise ParameterError(
-            name, f"failed on a probe batch of shape {args[0].shape}: {type(exc).__name__}: {exc}"
-        ) from exc
-    arr = np.asarray(out) if hasattr(out, "shape") else None
-    if arr is None or arr.shape != expected:
-        raise _shape_error(name, expected, out)
-    return arr
+    """Call a user function on the probe batch; check its shape, dtype and that it leaves its
+    input alone (:func:`._user_checks.probe`)."""
+    return probe(name, fn, args, expected)
 
 
 class UserSDE(SDEModel):
@@ -199,18 +183,17 @@ class UserSDE(SDEModel):
         # -- diffusion and the noise type --
         self._diffusion_dx = None
         if callable(diffusion):
-            try:
-                s = np.asarray(diffusion(xp, t0))
-            except Exception as exc:
-                raise ParameterError(
-                    "diffusion", f"failed on a probe batch of shape (3, {d_x}): {exc}"
-                ) from exc
+            s = probe(
+                "diffusion",
+                diffusion,
+                (xp, t0),
+                lambda shape: shape == (3, d_x) or (len(shape) == 3 and shape[:2] == (3, d_x)),
+                f"(3, {d_x}) or (3, {d_x}, d_w)",
+            )
             if s.shape == (3, d_x):
                 noise_type, d_w = "diagonal", d_x
-            elif s.ndim == 3 and s.shape[:2] == (3, d_x):
-                noise_type, d_w = "general", s.shape[2]
             else:
-                raise _shape_error("diffusion", f"(3, {d_x}) or (3, {d_x}, d_w)", s)
+                noise_type, d_w = "general", s.shape[2]
             additive = False
             self._sigma = diffusion
             if diffusion_dx is not None:
@@ -218,7 +201,10 @@ class UserSDE(SDEModel):
                     raise ParameterError(
                         "diffusion_dx", "is for diagonal multiplicative noise (s(x, t) of (N, d_x))"
                     )
-                _probe("diffusion_dx", diffusion_dx, (xp, t0), (3, d_x))
+                dsdx = _probe("diffusion_dx", diffusion_dx, (xp, t0), (3, d_x))
+                ref = central_dx(lambda z: diffusion(z, t0), xp)
+                scale = float(np.max(np.abs(s), initial=0.0))
+                check_derivative("diffusion_dx", dsdx, ref, scale, "the diffusion s_i in x_i")
                 self._diffusion_dx = diffusion_dx
             diff_desc: Any = qualified_name(diffusion)
         else:
@@ -251,19 +237,18 @@ class UserSDE(SDEModel):
         if obs is not None:
             if not callable(obs):
                 raise ParameterError("obs", f"must be a callable m(x), got {obs!r}")
-            try:
-                m = np.asarray(obs(xp))
-            except Exception as exc:
-                raise ParameterError(
-                    "obs", f"failed on a probe batch of shape (3, {d_x}): {exc}"
-                ) from exc
-            if m.ndim != 2 or m.shape[0] != 3:
-                raise _shape_error("obs", "(3, d_y)", m)
+            m = probe(
+                "obs", obs, (xp,), lambda shape: len(shape) == 2 and shape[0] == 3, "(3, d_y)"
+            )
             d_y = m.shape[1]
+            jac = finite_difference_jacobian(obs, xp, d_y)
             if obs_jacobian is not None:
-                jac = _probe("obs_jacobian", obs_jacobian, (xp,), (3, d_y, d_x))
-            else:
-                jac = finite_difference_jacobian(obs, xp, d_y)
+                got = _probe("obs_jacobian", obs_jacobian, (xp,), (3, d_y, d_x))
+                scale = float(np.max(np.abs(m), initial=0.0))
+                check_derivative(
+                    "obs_jacobian", got, jac, scale, "obs", "element [n, i, j] is d m_i / d x_j"
+                )
+                jac = got
             if obs_vjp is not None:
                 v = np.linspace(-1.0, 1.0, 3 * d_y).reshape(3, d_y)
                 got = _probe("obs_vjp", obs_vjp, (xp, v), (3, d_x))

@@ -4,7 +4,9 @@
 
 with u an optional extra drift (the barrier's). A window [t0, t1] is cut into J = ceil((t1-t0)/h)
 equal steps. A model may provide a fused fast path (``model.fused_kernel("euler_maruyama")``); the
-factory uses it unless ``fused=False``.
+factory uses it unless ``fused=False``. Like every scheme it only reads what the model's drift and
+diffusion return (they may return their input, a read-only or an integer array): the arithmetic
+goes to arrays the kernel allocated.
 
 The draws Z_j come from one stream per particle (:mod:`cpfw.streams`), seeded from ``rng`` at the
 start of the window: row i of Z_j is the next d_w normals of particle i's stream. A fused kernel
@@ -58,13 +60,16 @@ class EulerMaruyama:
         out, t0, t1, J, dt = start_window(m, x, t0, t1)
         sq = np.sqrt(dt)
         z = np.empty((out.shape[0], m.d_w))
+        inc = np.empty_like(out)  # the scheme's own buffer: the drift's return value is only read
         states = particle_streams(rng, out.shape[0]) if noise else None
         for j in range(J):
             t = t0 + j * dt
-            inc = m.drift(out, t)
+            a = m.drift(out, t)
             if extra_drift is not None:
-                inc = inc + extra_drift(out, t)
-            inc *= dt
+                np.add(a, extra_drift(out, t), out=inc)
+                inc *= dt
+            else:
+                np.multiply(a, dt, out=inc)
             if noise:
                 fill_normals(states, z)
                 inc += sq * apply_diffusion(m, m.diffusion(out, t), z)
