@@ -333,7 +333,8 @@ _LONG_NAMES = {
     "log_likelihood": "increment of the log marginal likelihood estimate",
     "resampled": "resampling done at this step (1) or not (0)",
     "failed": "the step failed (1: not assimilated or not finite) or not (0)",
-    "n_nonfinite": "particles or members left non-finite by this step's move",
+    "n_nonfinite": "particles or members left non-finite by this step's move, or with a "
+    "non-finite predicted observation m(x) (particle filters)",
     "jitter": "diagonal jitter added to keep a covariance positive (semi-)definite",
     "particles": "particles after the update, before resampling",
     "log_weights": "normalised log-weights of the kept particles",

@@ -18,7 +18,8 @@ One observation cycle of the bootstrap PF (docs/method.md#continuous-discrete-mo
 
 Failures (docs/architecture.md#failures) are recorded, never raised, and never reported as a
 success. A particle that a move makes non-finite gets weight 0 in that same step, observed or not
-(counted per step in ``n_nonfinite``; its lost mass lowers log Z_n as a likelihood of 0 would). A
+(counted per step in ``n_nonfinite``; its lost mass lowers log Z_n as a likelihood of 0 would); so
+does a finite particle whose predicted observation m(x) is not finite (counted there too). A
 step *fails* when no particle keeps a positive weight (every log-weight -inf or NaN, or every
 particle non-finite), when a finite log-weight increment exceeds :data:`cpfw.numerics.LOGLIK_LIMIT`
 in magnitude (float64 no longer resolves the weight ratios: an extreme observation), or when the
@@ -123,7 +124,8 @@ class ParticleFilter(FilterBase):
     n_failed : int
         Number of failed steps.
     n_nonfinite : int
-        Particles that the last move left non-finite (they have weight 0).
+        Particles that the last move left non-finite, or whose m(x) is not finite on the observed
+        components (they have weight 0).
     diagnostics : dict[str, float]
         The constrained kernel's figures for the last window (recorded per step).
     """
@@ -290,6 +292,8 @@ class ParticleFilter(FilterBase):
         """
         with np.errstate(over="ignore", invalid="ignore"):
             inc = None if z is None else self.model.loglik(z, self.particles)
+            if inc is not None:
+                self.n_nonfinite += self._nonfinite_predictions(z, inc)
             if self._proposal_logw is not None:
                 p = np.asarray(self._proposal_logw, dtype=float)
                 inc = p if inc is None else inc + p
@@ -300,6 +304,19 @@ class ParticleFilter(FilterBase):
         if self._nonfinite is not None:
             inc = np.where(self._nonfinite, -np.inf, 0.0 if inc is None else inc)
         return inc
+
+    def _nonfinite_predictions(self, z: np.ndarray, loglik: np.ndarray) -> int:
+        """How many particles with a finite state have a non-finite m(x) on the components
+        observed in ``z`` (their log g_n is NaN or -inf, so they get weight 0 and are counted in
+        ``n_nonfinite``); m is evaluated again only at the particles whose log g_n is not finite."""
+        cand = ~np.isfinite(np.asarray(loglik, dtype=float))
+        if self._nonfinite is not None:
+            cand &= ~self._nonfinite
+        if not cand.any():
+            return 0
+        with np.errstate(all="ignore"):
+            m = np.asarray(self.model.obs_mean(self.particles[cand]), dtype=float)
+        return int((~np.isfinite(m[:, ~np.isnan(z)])).any(axis=1).sum())
 
     def _reweight(self, inc: np.ndarray) -> float:
         """Add ``inc`` (N,) to the log-weights and normalise; returns log sum_i w_i exp(inc_i).

@@ -106,10 +106,13 @@ def check_derivative(
     name: str, got: np.ndarray, ref: np.ndarray, scale: float, of: str, layout: str = ""
 ) -> None:
     """Refuse a user derivative ``got`` that differs from its finite difference ``ref`` by more
-    than DERIVATIVE_RTOL (1 + max|ref| + ``scale``); ``scale`` is the size of the function's
-    values (the difference's rounding error grows with it), ``of`` names that function."""
-    err = float(np.max(np.abs(np.asarray(got, dtype=float) - ref))) if ref.size else 0.0
-    tol = DERIVATIVE_RTOL * (1.0 + float(np.max(np.abs(ref), initial=0.0)) + scale)
+    than DERIVATIVE_RTOL (1 + max|ref| + ``scale``) where ``ref`` is finite; ``scale`` is the
+    size of the function's values (the difference's rounding error grows with it), ``of`` names
+    that function."""
+    live = np.isfinite(ref)  # where the function itself is finite on the probe and around it
+    diff = np.abs(np.asarray(got, dtype=float)[live] - ref[live])
+    err = float(np.max(diff, initial=0.0))
+    tol = DERIVATIVE_RTOL * (1.0 + float(np.max(np.abs(ref[live]), initial=0.0)) + scale)
     if not err <= tol:  # also NaN
         raise ParameterError(
             name,

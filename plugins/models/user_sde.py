@@ -202,8 +202,9 @@ class UserSDE(SDEModel):
                         "diffusion_dx", "is for diagonal multiplicative noise (s(x, t) of (N, d_x))"
                     )
                 dsdx = _probe("diffusion_dx", diffusion_dx, (xp, t0), (3, d_x))
-                ref = central_dx(lambda z: diffusion(z, t0), xp)
-                scale = float(np.max(np.abs(s), initial=0.0))
+                with np.errstate(all="ignore"):
+                    ref = central_dx(lambda z: diffusion(z, t0), xp)
+                scale = float(np.max(np.abs(s[np.isfinite(s)]), initial=0.0))
                 check_derivative("diffusion_dx", dsdx, ref, scale, "the diffusion s_i in x_i")
                 self._diffusion_dx = diffusion_dx
             diff_desc: Any = qualified_name(diffusion)
@@ -241,10 +242,11 @@ class UserSDE(SDEModel):
                 "obs", obs, (xp,), lambda shape: len(shape) == 2 and shape[0] == 3, "(3, d_y)"
             )
             d_y = m.shape[1]
-            jac = finite_difference_jacobian(obs, xp, d_y)
+            with np.errstate(all="ignore"):
+                jac = finite_difference_jacobian(obs, xp, d_y)
             if obs_jacobian is not None:
                 got = _probe("obs_jacobian", obs_jacobian, (xp,), (3, d_y, d_x))
-                scale = float(np.max(np.abs(m), initial=0.0))
+                scale = float(np.max(np.abs(m[np.isfinite(m)]), initial=0.0))
                 check_derivative(
                     "obs_jacobian", got, jac, scale, "obs", "element [n, i, j] is d m_i / d x_j"
                 )
