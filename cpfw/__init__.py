@@ -15,11 +15,13 @@ from __future__ import annotations
 
 from typing import Any
 
+from . import threads  # noqa: F401  (first: OpenMP's wait policy before numba's first parallel call)
 from ._version import __version__
 from .errors import (
     CpfwError,
     DuplicatePluginError,
     LockedError,
+    MissingDependencyError,
     NumericalError,
     ParameterError,
     PluginError,
@@ -50,6 +52,7 @@ from .simulate import simulate
 __all__ = [
     "__version__",
     "CpfwError",
+    "MissingDependencyError",
     "ConstrainedKernel",
     "Constraint",
     "DuplicatePluginError",
@@ -114,8 +117,12 @@ def make_resampler(name: str, **params: Any) -> Resampler:
 
 def __getattr__(name: str) -> Any:
     # The harness pulls in more (multiprocessing, optional dask): import it on first use.
-    if name in ("compare", "load", "load_estimates", "tune"):
+    if name in ("compare", "load", "load_estimates"):
         from . import harness
 
         return getattr(harness, name)
+    if name == "tune":
+        from . import tuning
+
+        return tuning.tune
     raise AttributeError(f"module 'cpfw' has no attribute {name!r}")

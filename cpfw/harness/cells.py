@@ -80,10 +80,13 @@ def score_stream(seed: int, key: CellKey) -> np.random.Generator:
 _IMPORTED: set[str] = set()
 
 
-def ensure_plugins(modules: list[str]) -> None:
-    """Import and register the spec's ``plugins`` modules once per process."""
+def ensure_plugins(modules: list[str], base_dir: str | None = None) -> None:
+    """Import and register the spec's ``plugins`` modules once per process, with ``base_dir``
+    (the spec's own directory) first on ``sys.path`` (docs/user-guide.md#spec-references)."""
+    from ..references import add_search_path
     from ..registry import get_registry
 
+    add_search_path(base_dir)
     for name in modules:
         if name in _IMPORTED:
             continue
@@ -193,7 +196,9 @@ def run_cell(spec_json: str, key: CellKey, threads: int = 1) -> xr.Dataset:
     (traceback text, "" when the cell succeeded), per-time ``rmse`` and ``ess`` (NaN for
     non-particle filters), the scores of :class:`cpfw.scores.ScoreCollector` (``crps``,
     ``crps_time``, ``coverage`` over ``level``, ``rank_hist`` over ``pit_bin``; scoring time is
-    not in ``runtime``), ``log_likelihood`` (the filter's log marginal likelihood estimate), and
+    not in ``runtime``), ``log_likelihood`` (the filter's log marginal likelihood estimate),
+    ``estimates_log_likelihood`` (1 when that number estimates log p(y_1:M) of the model, 0 when
+    it does not, docs/method.md#what-the-log-likelihood-estimates), and
     with ``keep`` = "estimates"/"particles" the ``mean``, ``var`` and ``truth`` (time, state),
     plus ``particles``/``log_weights`` and ``truth_kept`` at the kept times.
     """
@@ -205,7 +210,7 @@ def _run_cell(spec_json: str, key: CellKey) -> xr.Dataset:
     from ..metrics import nmse, rmse
 
     spec = _spec(spec_json)
-    ensure_plugins(spec.plugins)
+    ensure_plugins(spec.plugins, spec.import_path())
     keep = spec.output["keep"]
     t_start = time.perf_counter()
     try:
@@ -235,6 +240,8 @@ def _run_cell(spec_json: str, key: CellKey) -> xr.Dataset:
         ds["error"] = reason
         ds = ds.merge(collector.dataset())  # crps, crps_time, coverage, rank_hist
         ds["log_likelihood"] = float(out.attrs.get("log_likelihood_total", np.nan))
+        # whether that number estimates log p(y_1:M) of the model (a filter that does not say: no)
+        ds["estimates_log_likelihood"] = np.int8(int(out.attrs.get("estimates_log_likelihood", 0)))
         ds["compile_time"] = compile_time
         if keep in ("estimates", "particles"):
             ds = ds.assign_coords(state=np.arange(model.d_x))
