@@ -30,6 +30,17 @@ the *unconstrained* model, with the Girsanov path weight (s general: u = s v, v 
 
 returned as Propagation.log_weight, so the filter targets pi_n (of the Euler-Maruyama model with
 step h: the proposal runs its own EM loop, since it needs the increments Z_j).
+
+Alone that weight is unbounded: paths the barrier pushes away from (those leaving its tube) carry
+posterior mass but have vanishing proposal probability, and the estimates stay biased at every N
+one can run. The guided barrier is therefore a *defensive mixture* (docs/method.md#defensive-mixture):
+each path is drawn from the plain dynamics P with probability ``defensive`` = alpha (default 0.2)
+and from the barrier proposal Q otherwise, and weighted by the mixture density,
+
+    log w = -log(alpha + (1 - alpha) dQ/dP),   log dQ/dP = sum_j [ sqrt(h) <v_j, Zhat_j> - h ||v_j||^2 / 2 ],
+
+with Zhat_j the path's plain-dynamics increments (Z_j for a path of P, Z_j + sqrt(h) v_j for one of
+Q): w <= 1 / alpha. ``defensive=0`` is the unbounded weight above.
 """
 
 from __future__ import annotations
@@ -112,6 +123,12 @@ class Barrier(ConstraintBase):
     as_proposal : bool
         False (default): the constrained model pi^_n (weights g_n). True: a proposal for the
         unconstrained model with the Girsanov weight (targets pi_n); the prior stays pi_0.
+    defensive : float in [0, 1)
+        With ``as_proposal=True``: the fraction alpha of paths drawn from the plain dynamics in
+        the defensive mixture (default 0.2), which bounds the weight by 1 / alpha
+        (docs/method.md#defensive-mixture). 0 gives the unbounded Girsanov weight of the bare
+        barrier proposal, biased at every practical N; alpha > 0 takes the numpy path, not a
+        kernel's fused barrier step.
     fused : bool
         Use a kernel's fused ``propagate_barrier`` when it has one (default True).
     h_drop : float >= 0
@@ -145,6 +162,7 @@ class Barrier(ConstraintBase):
         prior_box: Any = None,
         region: ConstraintSet | None = None,
         as_proposal: bool = False,
+        defensive: float = 0.2,
         fused: bool = True,
         h_drop: float = 0.0,
         precision: str = "auto",
@@ -158,6 +176,9 @@ class Barrier(ConstraintBase):
         if precision not in PRECISIONS:
             raise ParameterError("precision", f"must be one of {PRECISIONS}, got {precision!r}")
         self.precision = precision
+        self.defensive = check_nonnegative("defensive", defensive)
+        if self.defensive >= 1.0:
+            raise ParameterError("defensive", f"must lie in [0, 1), got {defensive!r}")
         self.as_proposal = as_proposal
         self.needs_weights = as_proposal  # Girsanov log-weights correct the proposal
         self.keeps_target = as_proposal  # ... so the filter still targets pi_n
@@ -170,6 +191,7 @@ class Barrier(ConstraintBase):
             mu=self.mu,
             k=self.k,
             as_proposal=as_proposal,
+            defensive=self.defensive if as_proposal else None,
             fused=fused,
             h_drop=self.h_drop,
             precision=precision,
@@ -321,21 +343,28 @@ class GuidedBarrierKernel(BarrierKernel):
     def guided_path(
         self, x: np.ndarray, window: Window, rng: np.random.Generator, cset: ConstraintSet
     ) -> tuple[np.ndarray, np.ndarray]:
-        """EM with the barrier drift u = s v, v = -mu s^T zeta grad J, and the Girsanov weight.
+        """EM paths of the defensive mixture and their weights (docs/method.md#defensive-mixture).
 
-        Returns the end points (N, d_x) and log dP/dQ of each path (N,).
+        A path follows the plain dynamics P with probability alpha = ``defensive`` and the
+        barrier drift u = s v, v = -mu s^T zeta grad J (the proposal Q) otherwise. Returns the
+        end points (N, d_x) and log dP/dM of each path (N,), M = alpha P + (1 - alpha) Q
+        (alpha = 0: log dP/dQ, the bare Girsanov weight).
         """
         b, m = self.barrier, self.model
         moving = isinstance(cset, _MOVING) and b.region is None
         c_start = self.start_centre(cset, x, window.y_prev) if moving else None
         cset = self.drift_set(cset)
-        if moving and self._fusable(cset):  # the numba path, same draws
+        alpha = b.defensive
+        if alpha == 0 and moving and self._fusable(cset):  # the numba path, same draws
             return self._fused_move(x, window, rng, cset, c_start, guided=True)
         out, t0, t1, J, dt = start_window(m, x, window.t0, window.t1)
+        n = out.shape[0]
+        # which paths follow Q (1) or P (0): drawn before the paths' streams
+        on_q = (rng.random(n) >= alpha).astype(float) if alpha > 0 else np.ones(n)
         sq = np.sqrt(dt)
-        logw = np.zeros(out.shape[0])
-        z = np.empty((out.shape[0], m.d_w))
-        states = particle_streams(rng, out.shape[0])  # the draws of the generic EM kernel
+        log_qp = np.zeros(n)  # log dQ/dP along each path
+        z = np.empty((n, m.d_w))
+        states = particle_streams(rng, n)  # the draws of the generic EM kernel
         from cpfw_plugins.schemes.euler_maruyama import apply_diffusion
 
         for j in range(J):
@@ -349,9 +378,16 @@ class GuidedBarrierKernel(BarrierKernel):
             s = m.diffusion(out, t)
             v = -b.mu * st_times(m, s, zeta[:, None] * g)  # (N, d_w)
             fill_normals(states, z)
-            logw -= sq * np.einsum("ij,ij->i", v, z) + 0.5 * dt * np.einsum("ij,ij->i", v, v)
-            out += dt * (m.drift(out, t) + apply_diffusion(m, s, v)) + sq * apply_diffusion(m, s, z)
-        return out, logw
+            vq = on_q[:, None] * v  # the drift shift this path takes
+            # Zhat = z + sqrt(h) vq: log dQ/dP += sqrt(h) <v, Zhat> - h |v|^2 / 2
+            vz, vv = np.einsum("ij,ij->i", v, z), np.einsum("ij,ij->i", v, v)
+            log_qp += sq * vz + dt * (on_q - 0.5) * vv
+            out += dt * (m.drift(out, t) + apply_diffusion(m, s, vq)) + sq * apply_diffusion(
+                m, s, z
+            )
+        if alpha == 0:
+            return out, -log_qp
+        return out, -np.logaddexp(np.log(alpha), np.log1p(-alpha) + log_qp)
 
 
 def _inside(cset: ConstraintSet | None, x: np.ndarray) -> float:

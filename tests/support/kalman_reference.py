@@ -76,3 +76,40 @@ def replicate_standard_errors(
         ex[r], ec[r] = xs - mean, Ps - cov
     scale = np.sqrt(n_small / n_target)
     return scale * np.sqrt(np.mean(ex**2, axis=0)), scale * np.sqrt(np.mean(ec**2, axis=0))
+
+
+def euler_chain_reference(model, ys: np.ndarray) -> KalmanResult:
+    """The exact filter of the Euler-Maruyama chain of an affine SDE dX = (A X + b) dt + B dW.
+
+    Each window [t_{n-1}, t_n] takes J = model.n_steps steps of size h = (t_n - t_{n-1}) / J,
+    X_{k+1} = X_k + h (A X_k + b) + sqrt(h) B xi_k, composed into one Gaussian transition; A and b
+    are read from ``model.drift`` (affine), so an OU drift Theta (mu - x) is covered. Textbook
+    Kalman formulas (no filterpy), every row of ``ys`` (M, d_y) observed.
+    """
+    d = model.d_x
+    t = float(model.times[0])
+    b = model.drift(np.zeros((1, d)), t)[0]
+    A = (model.drift(np.eye(d), t) - b).T  # column i: drift(e_i) - b
+    BBt = model.B @ model.B.T
+    H, R = model.H, model.R
+    x, P = model.m0.astype(float).copy(), model.P0.astype(float).copy()
+    means, covs, ll = [], [], []
+    for n, y in enumerate(np.asarray(ys, dtype=float)):
+        t0, t1 = float(model.times[n]), float(model.times[n + 1])
+        J = model.n_steps(t0, t1)
+        h = (t1 - t0) / J
+        G = np.eye(d) + h * A
+        for _ in range(J):
+            x = G @ x + h * b
+            P = G @ P @ G.T + h * BBt
+        S = H @ P @ H.T + R
+        r = y - H @ x
+        K = np.linalg.solve(S, H @ P).T
+        ll.append(-0.5 * (r @ np.linalg.solve(S, r) + np.linalg.slogdet(2 * np.pi * S)[1]))
+        x, P = x + K @ r, P - K @ S @ K.T
+        means.append(x.copy())
+        covs.append(P.copy())
+    cov = np.array(covs)
+    return KalmanResult(
+        np.array(means), cov, np.diagonal(cov, axis1=1, axis2=2).copy(), np.array(ll)
+    )

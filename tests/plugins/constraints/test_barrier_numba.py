@@ -155,14 +155,15 @@ def test_sparse_barrier_h_csr_kernel_matches_generic(setup):
 
 @pytest.mark.parametrize("precision", ["double", "mixed"])
 def test_guided_barrier_fused_equals_generic(setup, precision):
-    """The guided barrier (as_proposal) by the numba kernel and by the numpy loop: the same
-    draws (one stream per particle), so the same end points and Girsanov log-weights to rounding
-    (k = 5: no stiff switch; the mixed kernel's float32 products bound the agreement)."""
+    """The bare guided barrier (as_proposal, defensive = 0) by the numba kernel and by the numpy
+    loop: the same draws (one stream per particle), so the same end points and Girsanov
+    log-weights to rounding (k = 5: no stiff switch; the mixed kernel's float32 products bound
+    the agreement)."""
     model, fused, generic, x, window = setup
     tol = 1e-9 if precision == "double" else 1e-3
     outs = []
     for kernel in (fused, generic):
-        bar = Barrier(p=4.0, k=5.0, as_proposal=True, precision=precision)
+        bar = Barrier(p=4.0, k=5.0, as_proposal=True, defensive=0.0, precision=precision)
         ck = bar.constrain(kernel, model)
         outs.append(ck.propagate_window(x, window, np.random.default_rng(3)))
     a, b = outs
@@ -185,8 +186,12 @@ def test_guided_barrier_filter_takes_the_fused_path(setup, monkeypatch):
         return orig(*args)
 
     monkeypatch.setattr(lorenz96, "l96_barrier_window", spy)
-    bar = Barrier(as_proposal=True)
+    bar = Barrier(as_proposal=True, defensive=0.0)  # the bare proposal: the fused kernel
     out = cpfw.make_filter("bootstrap", model, N=30, rng=1, constraint=bar).batch_filter(data["y"])
     assert calls and set(calls) == {30}
+    calls.clear()  # the defensive mixture (the default) takes the numpy loop
+    mixed = Barrier(as_proposal=True)
+    cpfw.make_filter("bootstrap", model, N=30, rng=1, constraint=mixed).batch_filter(data["y"])
+    assert calls == []
     assert np.isfinite(out["mean"]).all()
     assert cpfw.nmse(out["mean"], data["truth"]) < 0.5
