@@ -94,6 +94,10 @@ class FilterBase:
         claims it explicitly. Recorded in :meth:`batch_filter`'s attrs (as 1 or 0).
     log_likelihood_target : str
         One phrase on what the recorded number is (recorded in :meth:`batch_filter`'s attrs).
+    log_likelihood_name : str
+        The number's name in outputs: ``log_likelihood`` when it is about log p(y_1:n) of the
+        stated model (a consistent estimate, or an approximation such as an ensemble filter's
+        Gaussian one); ``log_evidence_constrained`` for a filter of a constrained model (the CPF).
     threads : int or None
         Threads of the fused kernels' moves (None: the process default, every core when run
         directly, one in harness cells; docs/performance.md#threads). The numbers do not depend
@@ -112,6 +116,8 @@ class FilterBase:
     estimates_log_likelihood: bool = False
     #: What the recorded log-likelihood number is, in one phrase.
     log_likelihood_target: str = "not stated by the filter"
+    #: Its name in outputs (the per-step variable, and ``<name>_total`` in the attrs).
+    log_likelihood_name: str = "log_likelihood"
 
     def __init__(
         self,
@@ -233,16 +239,19 @@ class FilterBase:
     def _summary(self) -> dict[str, Any]:
         """Whole-run figures for the Dataset's attributes (after the last step).
 
-        ``log_likelihood_total``: the running total of the increments; ``estimates_log_likelihood``
+        ``log_likelihood_total`` (``<log_likelihood_name>_total``: ``log_evidence_constrained_total``
+        for the CPF): the running total of the increments; ``estimates_log_likelihood``
         (1 when it estimates log p(y_1:M) of the stated model, else 0) and
-        ``log_likelihood_target`` (what it is; docs/method.md#what-the-log-likelihood-estimates);
+        ``log_likelihood_target`` (what it is; docs/method.md#what-the-log-likelihood-estimates),
+        ``log_likelihood_name`` (the per-step variable's name);
         the built-in filters add ``n_failed``, the number of failed steps
         (docs/architecture.md#failures).
         """
         return {
-            "log_likelihood_total": float(self.log_likelihood_total),
+            f"{self.log_likelihood_name}_total": float(self.log_likelihood_total),
             "estimates_log_likelihood": int(bool(self.estimates_log_likelihood)),
             "log_likelihood_target": str(self.log_likelihood_target),
+            "log_likelihood_name": str(self.log_likelihood_name),
         }
 
     def batch_filter(
@@ -273,7 +282,9 @@ class FilterBase:
         Returns
         -------
         xarray.Dataset
-            ``mean``, ``var`` (time, state); ``log_likelihood`` (increment), and whatever else the
+            ``mean``, ``var`` (time, state); ``log_likelihood`` (increment; named
+            ``log_evidence_constrained`` for a filter of a constrained model, the CPF, see
+            ``log_likelihood_name``), and whatever else the
             filter records per step (``ess``, ``resampled``, ``failed``, constraint diagnostics;
             NaN at a step that does not report one). With ``keep_particles``: ``particles``
             (kept_time, particle, state) and ``log_weights`` (kept_time, particle). Attributes:
@@ -300,7 +311,7 @@ class FilterBase:
             if step_callback is not None:
                 step_callback(self)
             rec = self._record()
-            rec["log_likelihood"] = self.log_likelihood
+            rec[self.log_likelihood_name] = self.log_likelihood
             for key, val in rec.items():
                 # a figure first seen at step n (e.g. a diagnostic) is NaN before it
                 records.setdefault(key, [np.nan] * n).append(val)
@@ -340,6 +351,11 @@ class FilterBase:
         )
         ds["time"].attrs.update(long_name="time", units="model time units")
         _describe(ds)
+        if self.log_likelihood_name in ds:  # what the number estimates, on the variable itself
+            ds[self.log_likelihood_name].attrs.update(
+                estimates=str(self.log_likelihood_target),
+                estimates_log_likelihood=int(bool(self.estimates_log_likelihood)),
+            )
         return ds
 
 
@@ -366,6 +382,9 @@ _LONG_NAMES = {
     "var": "filter variance per component",
     "ess": "effective sample size before resampling",
     "log_likelihood": "increment of the log marginal likelihood estimate",
+    "log_evidence_constrained": (
+        "increment of the log evidence of the constrained model (not an estimate of log p(y))"
+    ),
     "resampled": "resampling done at this step (1) or not (0)",
     "failed": "the step failed (1: not assimilated or not finite) or not (0)",
     "n_nonfinite": "particles or members left non-finite by this step's move, or with a "

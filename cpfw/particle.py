@@ -122,7 +122,8 @@ class ParticleFilter(FilterBase):
         True without a constraint, or with one that only proposes (``keeps_target``, the guided
         barrier): then exp(log_likelihood_total) is an unbiased estimate of p(y_1:n) of the
         model. False with a constraint that changes the model (the CPF): the number is the
-        evidence of the constrained model (docs/method.md#what-the-log-likelihood-estimates).
+        evidence of the constrained model (docs/method.md#what-the-log-likelihood-estimates),
+        recorded as ``log_evidence_constrained`` (``log_likelihood_name``), not ``log_likelihood``.
     resampled, failed : bool
         Whether the last update resampled, and whether the step failed (see the module
         docstring and docs/architecture.md#failures).
@@ -182,6 +183,14 @@ class ParticleFilter(FilterBase):
         """True unless a constraint changes the model (docs/method.md#what-the-log-likelihood-estimates)."""
         c = self.constraint
         return c is None or bool(getattr(c, "keeps_target", False))
+
+    @property
+    def log_likelihood_name(self) -> str:
+        """``log_likelihood``, or ``log_evidence_constrained`` when a constraint changes the model."""
+        c = self.constraint
+        if c is None or getattr(c, "keeps_target", False):
+            return "log_likelihood"
+        return "log_evidence_constrained"
 
     @property
     def log_likelihood_target(self) -> str:

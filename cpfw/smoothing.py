@@ -108,8 +108,10 @@ class SmootherBase:
             "draws": (("draw", "time", "state"), draws),
             "filter_mean": (("time", "state"), out["mean"].values),
             "filter_var": (("time", "state"), out["var"].values),
-            "log_likelihood": (("time",), out["log_likelihood"].values),
         }
+        # the filter's own name: log_evidence_constrained for a constrained filter (issue 19)
+        ll_name = out.attrs.get("log_likelihood_name", "log_likelihood")
+        data[ll_name] = (("time",), out[ll_name].values)
         if "failed" in out:
             data["failed"] = (("time",), out["failed"].values)
         ds = xr.Dataset(

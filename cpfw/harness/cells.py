@@ -202,7 +202,9 @@ def run_cell(spec_json: str, key: CellKey, threads: int = 1) -> xr.Dataset:
     ``crps_time``, ``coverage`` over ``level``, ``rank_hist`` over ``pit_bin``; scoring time is
     not in ``runtime``), ``log_likelihood`` (the filter's log marginal likelihood estimate),
     ``estimates_log_likelihood`` (1 when that number estimates log p(y_1:M) of the model, 0 when
-    it does not, docs/method.md#what-the-log-likelihood-estimates), and
+    it does not, docs/method.md#what-the-log-likelihood-estimates), ``log_evidence_constrained``
+    (a constrained filter's log evidence of its constrained model; ``log_likelihood`` is then
+    NaN), and
     with ``keep`` = "estimates"/"particles" the ``mean``, ``var`` and ``truth`` (time, state),
     plus ``particles``/``log_weights`` and ``truth_kept`` at the kept times.
     """
@@ -269,7 +271,10 @@ def _truth_cell(spec: Spec, key: CellKey, model, data: xr.Dataset, compile_time:
     ds["failed"] = np.int8(bool(reason))
     ds["error"] = reason
     ds = ds.merge(collector.dataset())  # crps, crps_time, coverage, rank_hist
+    # NaN for a filter whose number is not about log p(y) of the model: the CPF records its
+    # constrained model's evidence instead (docs/method.md#what-the-log-likelihood-estimates)
     ds["log_likelihood"] = float(out.attrs.get("log_likelihood_total", np.nan))
+    ds["log_evidence_constrained"] = float(out.attrs.get("log_evidence_constrained_total", np.nan))
     # whether that number estimates log p(y_1:M) of the model (a filter that does not say: no)
     ds["estimates_log_likelihood"] = np.int8(int(out.attrs.get("estimates_log_likelihood", 0)))
     ds["compile_time"] = compile_time

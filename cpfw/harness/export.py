@@ -6,7 +6,8 @@
 One row per cell (filter, run, sweep point); columns: ``experiment`` (for a directory of
 experiments), ``filter`` and its coordinates (``plugin``, ``constraint``, ``N``, ``kernel``),
 ``run``, the sweep dims, then the scalar metrics ``nmse``, ``crps``, ``coverage_50``,
-``coverage_90`` (one column per nominal level, in percent), ``log_likelihood``, ``runtime``,
+``coverage_90`` (one column per nominal level, in percent), ``log_likelihood`` (NaN for the
+CPF), ``log_evidence_constrained`` (the CPF's number, NaN for the others), ``runtime``,
 ``compile_time``, ``failed``, ``n_collapsed``. Per-time series (``rmse``, ``ess``,
 ``crps_time``) and the rank histograms stay in results.nc.
 """
@@ -27,6 +28,7 @@ SCALARS = (
     "nmse",
     "crps",
     "log_likelihood",
+    "log_evidence_constrained",
     "runtime",
     "compile_time",
     "failed",

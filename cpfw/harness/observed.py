@@ -158,7 +158,9 @@ def observed_cell(spec: Any, key: Any, model: Any, data: xr.Dataset, compile_tim
     ds["failed"] = np.int8(bool(reason))
     ds["error"] = reason
     proper = bool(int(out.attrs.get("estimates_log_likelihood", 0)))
-    ll = np.asarray(out["log_likelihood"].values, dtype=float)
+    # the CPF records log_evidence_constrained, not log_likelihood (issue 19)
+    name = out.attrs.get("log_likelihood_name", "log_likelihood")
+    ll = np.asarray(out[name].values if name in out else np.full(times.size, np.nan), dtype=float)
     observed = np.isfinite(y).any(axis=1)
     ll_time = np.where(observed, ll, np.nan) if proper else np.full(times.size, np.nan)
     ds["pred_log_density_time"] = ("time", ll_time)

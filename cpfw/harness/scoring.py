@@ -10,7 +10,10 @@ time]), NaN (or 0 counts) where a cell failed or is missing:
 - ``coverage`` (level) : fraction of (component, time) pairs whose truth lies in the central
   interval of nominal level 0.5 / 0.9;
 - ``rank_hist`` (pit_bin) : counts of PIT values in 10 equal bins (uniform when calibrated);
-- ``log_likelihood`` : log p^(y_1..y_M), the sum of the filter's increments;
+- ``log_likelihood`` : log p^(y_1..y_M), the sum of the filter's increments (NaN for a filter
+  of a constrained model, the CPF, whose number is not about p(y));
+- ``log_evidence_constrained`` : the CPF's number, the log evidence of its constrained model
+  (data-dependent: not comparable with log_likelihood nor across constraint parameters);
 - ``estimates_log_likelihood`` : 1 when that number estimates log p(y_1..y_M) of the stated
   model, 0 when it does not (a constrained model's evidence, an ensemble filter's Gaussian
   approximation; docs/method.md#what-the-log-likelihood-estimates), -1 where the cell is missing;
@@ -36,6 +39,7 @@ SCORES = (
     "coverage",
     "rank_hist",
     "log_likelihood",
+    "log_evidence_constrained",
     "estimates_log_likelihood",
     "compile_time",
 )
@@ -52,6 +56,10 @@ _ATTRS = {
     ),
     "rank_hist": ("counts of PIT values of the truth per bin (rank histogram)", "1"),
     "log_likelihood": ("log marginal likelihood estimate log p^(y_1..y_M)", "1"),
+    "log_evidence_constrained": (
+        "log evidence of the constrained model (the CPF's number; not an estimate of log p(y))",
+        "1",
+    ),
     "estimates_log_likelihood": (
         "log_likelihood estimates log p(y_1..y_M) of the model (1), does not (0), cell missing (-1)",
         "1",
@@ -82,6 +90,7 @@ def add_scores(ds: xr.Dataset, spec: Any, cells: Mapping[Any, xr.Dataset]) -> xr
     crps = np.full(base, np.nan)
     loglik = np.full(base, np.nan)
     estimates = np.full(base, -1, dtype=np.int8)
+    evidence = np.full(base, np.nan)
     compile_time = np.full(base, np.nan)
     crps_time = np.full(base + (time.size,), np.nan)
     coverage = np.full(base + (levels.size,), np.nan)
@@ -92,6 +101,8 @@ def add_scores(ds: xr.Dataset, spec: Any, cells: Mapping[Any, xr.Dataset]) -> xr
         ix = cell_index(spec, key)
         crps[ix] = float(c["crps"])
         loglik[ix] = float(c["log_likelihood"])
+        if "log_evidence_constrained" in c:
+            evidence[ix] = float(c["log_evidence_constrained"])
         if "estimates_log_likelihood" in c:  # a cell file of an older cpfw: not known (-1)
             estimates[ix] = int(c["estimates_log_likelihood"])
         compile_time[ix] = float(c["compile_time"])
@@ -107,6 +118,7 @@ def add_scores(ds: xr.Dataset, spec: Any, cells: Mapping[Any, xr.Dataset]) -> xr
         coverage=(vdims + ("level",), coverage),
         rank_hist=(vdims + ("pit_bin",), rank_hist),
         log_likelihood=(vdims, loglik),
+        log_evidence_constrained=(vdims, evidence),
         estimates_log_likelihood=(vdims, estimates),
         compile_time=(vdims, compile_time),
     )

@@ -43,7 +43,15 @@ RANGE_KEYS = ("low", "high", "log", "step", "type")
 DIRECTIONS = ("minimize", "maximize")
 PRUNERS = ("median", "none")
 #: Cell variables that are bookkeeping, not metrics.
-NOT_OBJECTIVES = ("failed", "error")
+NOT_OBJECTIVES = ("failed", "error", "estimates_log_likelihood")
+#: Objectives that are never comparable across parameter values (docs/tuning.md#comparable-objectives).
+NOT_COMPARABLE = {
+    "log_evidence_constrained": (
+        "the evidence of the CPF's constrained model, which changes with the data and with the "
+        "constraint's parameters, so its values at two parameter settings are evidences of two "
+        "different models"
+    ),
+}
 #: Shipped tuning specs: ``cpfw tune NAME [--quick]`` (files in cpfw/harness/specs).
 TUNINGS = {"erdogan2026-barrier": "erdogan2026_barrier_tune"}
 
@@ -158,6 +166,13 @@ class TuneSpec:
         objective = spec._str(("tune", "objective"), t.get("objective", "nmse"))
         if objective in NOT_OBJECTIVES:
             raise err(("tune", "objective"), f"{objective!r} is bookkeeping, not a metric")
+        if objective in NOT_COMPARABLE:
+            raise err(
+                ("tune", "objective"),
+                f"{objective!r} is {NOT_COMPARABLE[objective]}: not comparable across parameter "
+                "values; tune nmse, crps, coverage, or the log_likelihood of a filter that "
+                "estimates log p(y) (docs/tuning.md#comparable-objectives)",
+            )
         direction = t.get("direction", "minimize")
         if direction not in DIRECTIONS:
             raise err(

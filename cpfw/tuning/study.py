@@ -46,6 +46,7 @@ import os
 import socket
 import sys
 import time
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TextIO
@@ -474,9 +475,32 @@ def _dry_build_ends(tspec: TuneSpec) -> None:
         ends = [("choices", c) for c in p.choices] or [("low", p.low), ("high", p.high)]
         for end, value in ends:
             try:
-                make_filter_for(tspec.trial_spec({**base, p.key: value}), key, model)
+                filt = make_filter_for(tspec.trial_spec({**base, p.key: value}), key, model)
             except (ParameterError, ValueError, TypeError) as exc:
                 raise spec._err(p.path + (end,), f"{p.key} = {value!r} is refused: {exc}") from None
+            _check_likelihood_objective(tspec, filt, f"{p.key} = {value!r}")
+
+
+def _check_likelihood_objective(tspec: TuneSpec, filt: Any, where: str) -> None:
+    """``log_likelihood`` as the objective only where the filter estimates log p(y) of the model
+    (docs/tuning.md#comparable-objectives): refused for a filter that records none (the CPF),
+    a loud warning for an approximation (an ensemble filter's Gaussian likelihood)."""
+    if tspec.objective != "log_likelihood" or getattr(filt, "estimates_log_likelihood", False):
+        return
+    what = getattr(filt, "log_likelihood_target", "not stated by the filter")
+    if getattr(filt, "log_likelihood_name", "log_likelihood") != "log_likelihood":
+        raise tspec.spec._err(
+            ("tune", "objective"),
+            f"filter {tspec.label!r} ({where}) records no log_likelihood: its number is the "
+            f"{what}, not comparable across parameter values (docs/tuning.md#comparable-objectives)",
+        )
+    warnings.warn(
+        f"cpfw tune: the objective log_likelihood of filter {tspec.label!r} ({where}) is not an "
+        f"estimate of log p(y): it is the {what}; its values at different parameters are not "
+        "comparable as likelihoods (docs/tuning.md#comparable-objectives)",
+        UserWarning,
+        stacklevel=3,
+    )
 
 
 # -- the entry point --------------------------------------------------------------------------------

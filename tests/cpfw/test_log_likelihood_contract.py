@@ -57,6 +57,18 @@ def test_each_filter_says_what_its_log_likelihood_is(lg, name, constraint, claim
     assert out.attrs["estimates_log_likelihood"] == int(claims)
     assert out.attrs["log_likelihood_target"] == filt.log_likelihood_target
     assert filt.log_likelihood_target.startswith("log p(y_1:n) of the model") is claims
+    # no output named log_likelihood unless it is about log p(y) of the model: the CPF's number,
+    # the evidence of its constrained model, has its own name (an ensemble filter's Gaussian
+    # approximation of log p(y) keeps the name, with estimates_log_likelihood = 0)
+    constrained = constraint is not None or name == "constrained"
+    want = "log_evidence_constrained" if constrained and not claims else "log_likelihood"
+    assert filt.log_likelihood_name == out.attrs["log_likelihood_name"] == want
+    other = ({"log_likelihood", "log_evidence_constrained"} - {want}).pop()
+    assert want in out and other not in out
+    assert f"{want}_total" in out.attrs and f"{other}_total" not in out.attrs
+    assert out[want].attrs["estimates"] == filt.log_likelihood_target
+    assert out[want].attrs["estimates_log_likelihood"] == int(claims)
+    assert out.attrs[f"{want}_total"] == pytest.approx(float(out[want].sum()))
 
 
 def test_a_filter_that_does_not_say_claims_nothing():

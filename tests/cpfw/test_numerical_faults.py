@@ -84,10 +84,11 @@ def assert_honest(out) -> np.ndarray:
         axis=1
     )
     assert np.all(failed[~finite] == 1), "a non-finite estimate reported as a success"
-    ll = out["log_likelihood"].values
+    name = out.attrs["log_likelihood_name"]  # log_evidence_constrained for the CPF
+    ll = out[name].values
     assert np.all(np.isneginf(ll[failed == 1]))
     assert np.all(np.isfinite(ll[failed == 0]))
-    total = out.attrs["log_likelihood_total"]
+    total = out.attrs[f"{name}_total"]
     assert np.isneginf(total) if failed.any() else np.isfinite(total)
     assert out.attrs["n_failed"] == failed.sum()
     if out.attrs["label"] in GAUSSIAN:

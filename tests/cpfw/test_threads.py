@@ -65,7 +65,8 @@ def test_one_seed_same_numbers_for_one_and_two_threads(case, name, kw):
     a, b = runs
     np.testing.assert_array_equal(a["mean"].values, b["mean"].values)
     np.testing.assert_array_equal(a["var"].values, b["var"].values)
-    assert a.attrs["log_likelihood_total"] == b.attrs["log_likelihood_total"]
+    total = f"{a.attrs['log_likelihood_name']}_total"  # log_evidence_constrained_total: the CPF
+    assert a.attrs[total] == b.attrs[total]
     assert np.isfinite(a["mean"].values).all()
 
 
@@ -75,7 +76,8 @@ def test_mixed_precision_barrier_same_numbers_for_one_and_two_threads(N, as_prop
     """H of 300 x 180 entries with the float32 products; the guided barrier too."""
     model = cpfw.make_model("lorenz96", d_x=300, n_obs=2, rng=1)
     data = cpfw.simulate(model, rng=2)
-    bar = cpfw.make_constraint("barrier", precision="mixed", as_proposal=as_proposal)
+    guided = {"as_proposal": True, "defensive": 0.0} if as_proposal else {}  # the fused kernel
+    bar = cpfw.make_constraint("barrier", precision="mixed", **guided)
     means = [
         cpfw.make_filter("bootstrap", model, N=N, rng=3, threads=t, constraint=bar)
         .batch_filter(data["y"])["mean"]

@@ -163,7 +163,11 @@ def test_every_cell_carries_its_scores(root):
         ds["rank_hist"].sum("pit_bin").values,
         np.broadcast_to(10 * ds["d_x"].values, (3, 2, 2)),
     )
-    assert np.all(np.isfinite(ds["log_likelihood"]))
+    # log_likelihood only where the number is about log p(y): the CPF's is its own variable
+    assert np.all(np.isfinite(ds["log_likelihood"].sel(filter=["PF", "EnKF"])))
+    assert np.all(np.isnan(ds["log_likelihood"].sel(filter="CPF")))
+    assert np.all(np.isfinite(ds["log_evidence_constrained"].sel(filter="CPF")))
+    assert np.all(np.isnan(ds["log_evidence_constrained"].sel(filter=["PF", "EnKF"])))
     # which of those numbers estimate log p(y) of the model (docs/method.md#what-the-log-likelihood-estimates)
     claims = ds["estimates_log_likelihood"]
     assert claims.dims == ds["log_likelihood"].dims and claims.attrs["long_name"]
@@ -187,7 +191,9 @@ def test_every_cell_carries_its_scores(root):
     model, data = make_data(spec, key.model_point, key.run)
     out = make_filter_for(spec, key, model).batch_filter(data["y"])
     cell = ds.sel(filter="CPF", run=1, d_x=16)
-    assert float(cell["log_likelihood"]) == pytest.approx(out.attrs["log_likelihood_total"])
+    assert float(cell["log_evidence_constrained"]) == pytest.approx(
+        out.attrs["log_evidence_constrained_total"]
+    )
     assert float(cell["nmse"]) == pytest.approx(cpfw.nmse(out["mean"], data["truth"]))
     with open_cell(root / "fig1", "CPF", run=1, d_x=16) as c:
         s = scores.WeightedSample(c["particles"].values[0], np.exp(c["log_weights"].values[0]))
@@ -255,8 +261,9 @@ def test_export_round_trips(root, tmp_path):
     assert len(back) == 3 * 2 * 2
     for _, row in back.iterrows():
         cell = ds.sel(filter=row["filter"], run=row["run"], d_x=row["d_x"])
-        for v in ("nmse", "crps", "log_likelihood", "runtime", "failed"):
-            assert row[v] == pytest.approx(float(cell[v]), rel=1e-14), v
+        for v in ("nmse", "crps", "log_likelihood", "log_evidence_constrained", "runtime"):
+            assert row[v] == pytest.approx(float(cell[v]), rel=1e-14, nan_ok=True), v
+        assert row["failed"] == int(cell["failed"])
         assert row["coverage_90"] == pytest.approx(float(cell["coverage"].sel(level=0.9)))
         assert row["constraint"] == str(cell["constraint"].values)
         assert row["N"] == int(cell["N"])

@@ -9,6 +9,7 @@ import sys
 import textwrap
 import time
 import tomllib
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -334,6 +335,18 @@ BAD = [
         "tune.trials",
         ">= 1",
     ),
+    (  # the CPF's number is the evidence of a data-dependent model (docs/tuning.md)
+        '[tune]\nfilter = "CPF"\nobjective = "log_evidence_constrained"\n'
+        "[tune.params]\nN = {low = 10, high = 20}\n",
+        "tune.objective",
+        "not comparable across parameter values",
+    ),
+    (
+        '[tune]\nfilter = "CPF"\nobjective = "log_likelihood"\n'
+        "[tune.params]\nN = {low = 10, high = 20}\n",
+        "tune.objective",
+        "records no log_likelihood",
+    ),
 ]
 BASE = """seed = 0
 [model]
@@ -363,6 +376,27 @@ def test_bad_tune_table_names_the_key_and_line(tmp_path, table, key, words):
     start = lines.index("[tune]")  # the key's line within the [tune] tables
     line = next(i for i, ln in enumerate(lines, 1) if i > start and ln.lstrip('"').startswith(leaf))
     assert f"{path}, line {line})" in msg
+
+
+@pytest.mark.parametrize("filt, warns", [("etkf", True), ("bootstrap", False)])
+def test_log_likelihood_objective_warns_for_an_approximation(tmp_path, filt, warns):
+    """An ensemble filter's Gaussian likelihood is no estimate of log p(y): a loud warning
+    before any trial; the bootstrap PF's is one, so none (docs/tuning.md#comparable-objectives)."""
+    text = BASE.replace('filter = "bootstrap"', f'filter = "{filt}"').replace(
+        'constraint = "barrier"\n', ""
+    )
+    path = tmp_path / "ll.toml"
+    path.write_text(
+        text + '[tune]\nfilter = "CPF"\nobjective = "log_likelihood"\ndirection = "maximize"\n'
+        "[tune.params]\nN = {low = 10, high = 20}\n"
+    )
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        cpfw.tune(path, out=tmp_path / "o", trials=0, executor="serial", quiet=True, plot=False)
+    loud = [w for w in seen if "not an estimate of log p(y)" in str(w.message)]
+    assert bool(loud) is warns, [str(w.message) for w in seen]
+    if warns:
+        assert "Gaussian approximation" in str(loud[0].message)
 
 
 def test_cli_bad_table_is_one_line_naming_the_key(tmp_path, capsys):

@@ -27,7 +27,7 @@ def _run(model, data, kf, constraint, kernel, seed=1, n=N):
     out = pf.batch_filter(data["y"])
     err = float(np.mean((out["mean"].values - kf["mean"]) ** 2))
     mc = float(np.mean(out["var"].values[:, 0] / out["ess"].values))
-    dll = float(out["log_likelihood"].values.sum() - kf["loglik"])
+    dll = float(out[pf.log_likelihood_name].values.sum() - kf["loglik"])
     ll_se = float(np.sqrt(np.sum(1.0 / out["ess"].values)))
     return err, mc, dll, ll_se
 
