@@ -175,15 +175,18 @@ class FilterBase:
             )
         return prior
 
-    def _window_move(self, x: np.ndarray, z_next: np.ndarray | None) -> Propagation:
+    def _window_move(
+        self, x: np.ndarray, z_next: np.ndarray | None, weights: np.ndarray | None = None
+    ) -> Propagation:
         """Move ``x`` (N, d_x) from t_n to t_{n+1} through K, or K^ with a constraint (which reads
-        the Window: y_{n} as ``y_prev``, ``z_next`` as y_{n+1}); the result as a Propagation."""
+        the Window: y_{n} as ``y_prev``, ``z_next`` as y_{n+1}, ``weights`` (N,) the normalised
+        weights of ``x`` or None for equal ones); the result as a Propagation."""
         t0, t1 = self._next_window()
         # a diverging path overflows: the filter detects the non-finite members after the move
         with thread_limit(self.threads), np.errstate(over="ignore", invalid="ignore"):
             if self.ckernel is None:
                 return Propagation(self.kernel.propagate(x, t0, t1, self.rng))
-            window = Window(self.n + 1, t0, t1, self._z_prev, z_next)
+            window = Window(self.n + 1, t0, t1, self._z_prev, z_next, weights)
             out = self.ckernel.propagate_window(x, window, self.rng)
         out.x = np.ascontiguousarray(out.x, dtype=np.float64)
         return out

@@ -256,14 +256,16 @@ class ParticleFilter(FilterBase):
         return weighted_cov(*self._post_src[:2])
 
     # -- moves -----------------------------------------------------------------------------------
-    def _move(self, x: np.ndarray, z_next: np.ndarray | None) -> None:
+    def _move(
+        self, x: np.ndarray, z_next: np.ndarray | None, weights: np.ndarray | None = None
+    ) -> None:
         """Move ``x`` (N, d_x) from t_n to t_{n+1} through K (or K^ with a constraint).
 
         Sets ``particles``, ``_proposal_logw`` (a Propagation's log-weight, or None),
         ``diagnostics``, and the particles that are not finite after the move: ``_nonfinite``
         ((N,) bool, or None when every particle is finite) and ``n_nonfinite`` (how many).
         """
-        out = self._window_move(x, z_next)
+        out = self._window_move(x, z_next, weights)
         self.particles = out.x
         self._proposal_logw = out.log_weight
         self.diagnostics = dict(out.diagnostics)
@@ -295,7 +297,7 @@ class ParticleFilter(FilterBase):
 
     def _propagate(self, z_next: np.ndarray | None) -> None:
         """Move the current particles to t_{n+1}."""
-        self._move(self.particles, z_next)
+        self._move(self.particles, z_next, self._w)
 
     def predict(self, z_next: np.ndarray | None = None) -> None:
         """Propagate to t_{n+1}; a constrained kernel reads ``z_next`` (y_{n+1}, None: none)."""

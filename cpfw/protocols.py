@@ -118,7 +118,8 @@ class Window:
     """What a constrained kernel may read about the observation window [t0, t1] (index n).
 
     ``y_prev`` is y_{n-1} (None for n = 1 or no observation), ``y_next`` is y_n (None: no
-    observation at t1, so the window is unconstrained).
+    observation at t1, so the window is unconstrained). ``weights`` are the normalised weights
+    (N,) of the states passed in (None: equal weights), e.g. for the barrier's starting centre.
     """
 
     n: int
@@ -126,6 +127,7 @@ class Window:
     t1: float
     y_prev: np.ndarray | None
     y_next: np.ndarray | None
+    weights: np.ndarray | None = None
 
 
 @dataclass

@@ -5,7 +5,8 @@ docs/method.md#barrier. Within [t_{n-1}, t_n] a centre in observation space move
     c(t) = c_{n-1} + (t - t_{n-1}) / (t_n - t_{n-1}) (y_n - c_{n-1}),
 
 c_0 = H mean(x^i) of the particles passed in, c_{n-1} = y_{n-1} for n >= 2 (a component missing in
-y_{n-1} takes H mean(x) instead), evaluated at the left end of each Euler-Maruyama step. With
+y_{n-1} takes H mean(x) instead; the mean is weighted by the filter's weights and over the finite
+particles only, so a non-finite particle of weight 0 cannot make the centre NaN), evaluated at the left end of each Euler-Maruyama step. With
 J_t(x) = 1/2 ||c(t) - H_o x||^2_{R_oo^{-1}} over the components o observed in y_n,
 
     zeta_t(x) = expit(k (J_t(x) - p)),   B_t(x) = (1/k) log(1 + exp(k (J_t(x) - p))),   grad B = zeta grad J,
@@ -219,17 +220,21 @@ class BarrierKernel:
         return LikelihoodSet(cset.idx, H, cset.W, cset.w_diag, cset.centre, cset.bound, cset.d_x)
 
     @staticmethod
-    def start_centre(lset, x: np.ndarray, y_prev: np.ndarray | None) -> np.ndarray:
+    def start_centre(
+        lset, x: np.ndarray, y_prev: np.ndarray | None, weights: np.ndarray | None = None
+    ) -> np.ndarray:
         """c_{n-1} (d_o,): y_{n-1} on the components of C_n, H mean(x) where y_{n-1} is missing.
 
         For a nonlinear observation mean the missing components take mean_i m_o(x^i) instead
-        (``lset.mean_obs``; docs/method.md#nonlinear-observations)."""
+        (``lset.mean_obs``; docs/method.md#nonlinear-observations). The mean is over the finite
+        particles, weighted by ``weights`` (N,) when the filter passes them (Window.weights):
+        a particle of weight 0 or a non-finite one does not move the centre."""
         if y_prev is not None:
             c = np.asarray(y_prev, dtype=float)[lset.idx]
             miss = np.isnan(c)
             if not miss.any():
                 return c
-        hm = lset.mean_obs(x)
+        hm = lset.mean_obs(x, weights)
         return hm if y_prev is None else np.where(miss, hm, c)
 
     def drift(self, cset: ConstraintSet, c_start: np.ndarray | None, t0: float, t1: float):
@@ -297,7 +302,7 @@ class BarrierKernel:
         b = self.barrier
         moving = isinstance(cset, _MOVING) and b.region is None
         if moving and c_start is None:
-            c_start = self.start_centre(cset, x, window.y_prev)
+            c_start = self.start_centre(cset, x, window.y_prev, window.weights)
         cset = self.drift_set(cset)
         if moving and self._fusable(cset):
             return self._fused_move(x, window, rng, cset, c_start)
@@ -327,7 +332,7 @@ class GuidedBarrierKernel(BarrierKernel):
         """
         b, m = self.barrier, self.model
         moving = isinstance(cset, _MOVING) and b.region is None
-        c_start = self.start_centre(cset, x, window.y_prev) if moving else None
+        c_start = self.start_centre(cset, x, window.y_prev, window.weights) if moving else None
         cset = self.drift_set(cset)
         if moving and self._fusable(cset):  # the numba path, same draws
             return self._fused_move(x, window, rng, cset, c_start, guided=True)

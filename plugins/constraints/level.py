@@ -22,7 +22,7 @@ from cpfw.errors import ParameterError
 from cpfw.observation import LinearGaussianObservation
 from cpfw.validation import check_positive
 
-from .sets import ConstraintSet, LikelihoodFamily, observed_components
+from .sets import ConstraintSet, LikelihoodFamily, finite_weighted_mean, observed_components
 
 __all__ = ["ObservationFamily", "ObservationLevelSet", "family_for_model"]
 
@@ -68,9 +68,12 @@ class ObservationLevelSet(ConstraintSet):
         """The same set around another centre (d_o,) in observation space (the barrier's c(t))."""
         return ObservationLevelSet(self.obs, self.idx, centre, self.bound, self.d_x)
 
-    def mean_obs(self, x: np.ndarray) -> np.ndarray:
-        """The particles' mean predicted observation mean_i m_o(x^i) (d_o,) (the barrier's c_0)."""
-        return self.obs.obs_mean(x)[:, self.idx].mean(axis=0)
+    def mean_obs(self, x: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+        """The particles' mean predicted observation mean_i m_o(x^i) (d_o,) (the barrier's c_0),
+        weighted by ``w`` (N,) when given, over the particles whose m_o is finite."""
+        with np.errstate(all="ignore"):
+            m = self.obs.obs_mean(x)[:, self.idx]
+        return finite_weighted_mean(m, w)
 
     def residual(self, x: np.ndarray) -> np.ndarray:
         """c - m_o(x) for a batch (N, d_x); returns (N, d_o)."""

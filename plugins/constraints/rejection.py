@@ -117,7 +117,7 @@ class RejectionKernel:
         if pending.size and self.fallback is not None:
             c_start = None
             if hasattr(cset, "idx"):  # the moving centre from all particles, not the capped ones
-                c_start = BarrierKernel.start_centre(cset, x, window.y_prev)
+                c_start = BarrierKernel.start_centre(cset, x, window.y_prev, window.weights)
             out[pending] = self.fallback.move(x[pending], window, rng, cset, c_start)
         diagnostics = {
             "tries": float(tries.mean()),

@@ -28,7 +28,30 @@ from cpfw.errors import ParameterError
 from cpfw.truncnorm import truncnorm_rows
 from cpfw.validation import check_matrix, check_positive, check_spd, check_vector
 
+
+def finite_weighted_mean(v: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    """sum_i w_i v_i / sum_i w_i over the rows of ``v`` (N, d) that are finite and have w_i > 0.
+
+    ``w`` (N,) are weights (None: equal); returns (d,), NaN when no row is left. With equal weights
+    and every row finite this is ``v.mean(axis=0)``, to the bit. The barrier's starting centre
+    (docs/method.md#barrier): one non-finite particle of weight 0 must not move it.
+    """
+    keep = np.isfinite(v).all(axis=1)
+    if w is not None:
+        w = np.asarray(w, dtype=float)
+        keep &= np.isfinite(w) & (w > 0)
+    if keep.all() and (w is None or np.all(w == w[0])):
+        return v.mean(axis=0)
+    if not keep.any():
+        return np.full(v.shape[1], np.nan)
+    if w is None:
+        return v[keep].mean(axis=0)
+    wk = w[keep]
+    return (wk @ v[keep]) / wk.sum()
+
+
 __all__ = [
+    "finite_weighted_mean",
     "observed_components",
     "ConstraintSet",
     "Box",
@@ -244,9 +267,10 @@ class LikelihoodSet(ConstraintSet):
         """The same set around another centre (d_o,) in observation space (the barrier's c(t))."""
         return LikelihoodSet(self.idx, self.H_o, self.W, self.w_diag, centre, self.bound, self.d_x)
 
-    def mean_obs(self, x: np.ndarray) -> np.ndarray:
-        """H_o mean(x) (d_o,): the barrier's starting centre c_0 from the particles ``x``."""
-        return self.H_o @ x.mean(axis=0)
+    def mean_obs(self, x: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+        """H_o mean(x) (d_o,): the barrier's starting centre c_0 from the particles ``x`` (N, d_x),
+        weighted by ``w`` (N,) when given, over the finite particles of positive weight."""
+        return self.H_o @ finite_weighted_mean(x, w)
 
     def weigh(self, r: np.ndarray) -> np.ndarray:
         """W r for residuals r (N, d_o)."""
