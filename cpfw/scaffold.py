@@ -17,14 +17,19 @@ The skeleton (templates in ``cpfw/templates/plugin``) is a complete package::
 
 from __future__ import annotations
 
+import functools
+import importlib.machinery
+import importlib.metadata
 import keyword
+import os
 import re
+import sys
 from importlib import resources
 from pathlib import Path
 
 from .errors import ParameterError
 
-__all__ = ["TEMPLATES", "render_plugin", "write_plugin", "add_commands"]
+__all__ = ["TEMPLATES", "render_plugin", "write_plugin", "add_commands", "check_name_is_free"]
 
 #: template file (under cpfw/templates/plugin) -> output path; ``{package}`` is the package name.
 TEMPLATES = {
@@ -51,6 +56,57 @@ def check_package_name(name: str, parameter: str = "name") -> str:
         )
     if name in ("cpfw", "cpfw_plugins", "test", "tests"):
         raise ParameterError(parameter, f"{name!r} is taken; choose another package name")
+    return name
+
+
+def _canonical(dist: str) -> str:
+    return re.sub(r"[-_.]+", "-", dist).lower()
+
+
+@functools.lru_cache(maxsize=1)
+def _installed() -> tuple[dict[str, list[str]], dict[str, str]]:
+    """({top-level module: [distributions]}, {canonical distribution name: name}), read once."""
+    dists = {}
+    for dist in importlib.metadata.distributions():
+        dname = dist.metadata["Name"] or ""
+        dists.setdefault(_canonical(dname), dname)
+    return importlib.metadata.packages_distributions(), dists
+
+
+def name_owner(name: str) -> str | None:
+    """What already owns the import or distribution name ``name``, or None when it is free.
+
+    Looked at: the standard library and the built-in modules, the top-level modules of every
+    installed distribution, the installed distribution names (``_`` and ``-`` alike), and any
+    module importable from ``sys.path`` without the current directory (where the skeleton goes).
+    """
+    if name in sys.stdlib_module_names or name in sys.builtin_module_names:
+        return "a module of Python's standard library"
+    modules, dists = _installed()
+    if modules.get(name):
+        return f"a module of the installed distribution {modules[name][0]!r}"
+    if _canonical(name) in dists:
+        return f"the installed distribution {dists[_canonical(name)]!r}"
+    here = {"", ".", os.getcwd()}
+    path = [p for p in sys.path if p not in here and os.path.abspath(p) != os.getcwd()]
+    spec = importlib.machinery.PathFinder.find_spec(name, path)
+    if spec is not None:
+        where = spec.origin or next(iter(spec.submodule_search_locations or []), "?")
+        return f"an importable module ({where})"
+    return None
+
+
+def check_name_is_free(name: str, parameter: str = "name") -> str:
+    """Refuse (ParameterError) a package name that an importable module or an installed
+    distribution already has: ``pip install -e NAME`` would shadow or replace it (``cpfw new
+    plugin pytest`` would replace the user's pytest)."""
+    owner = name_owner(name)
+    if owner is not None:
+        raise ParameterError(
+            parameter,
+            f"{name!r} is taken: it is {owner}; installing the skeleton would shadow or replace "
+            "it. Choose another package name (e.g. 'mylab')",
+        )
     return name
 
 
@@ -85,9 +141,10 @@ def render_plugin(
 def write_plugin(name: str, out: str | Path = ".") -> Path:
     """Write the skeleton of package ``name`` into ``out/name`` and return that directory.
 
-    Refuses (ParameterError) a directory that exists and is not empty.
+    Refuses (ParameterError) a directory that exists and is not empty, and a name that an
+    importable module or an installed distribution has (:func:`check_name_is_free`).
     """
-    files = render_plugin(check_package_name(name, "name"))
+    files = render_plugin(check_name_is_free(check_package_name(name, "name")))
     root = Path(out) / name
     if root.exists() and (not root.is_dir() or any(root.iterdir())):
         raise ParameterError("out", f"{root} exists and is not empty; choose another --out")

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import keyword
+
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from plugin_venv import PluginVenv
 
 from cpfw.cli import main
@@ -52,3 +56,41 @@ def test_generated_package_installs_and_its_tests_pass(tmp_path):
     assert "5 passed" in out
     # the last one runs the package's spec, which uses the three plugins by name, in the harness
     assert "test_the_spec_runs_in_the_harness PASSED" in out
+
+
+def _taken_names() -> list[str]:
+    import importlib.metadata
+    import re
+    import sys
+
+    ok = re.compile(r"^[a-z][a-z0-9_]*$")
+    names = set(sys.stdlib_module_names) | set(importlib.metadata.packages_distributions())
+    names |= {"numpy", "os", "sys", "json", "xarray", "pytest", "setuptools", "pip"}
+    return sorted(n for n in names if ok.match(n) and not keyword.iskeyword(n))
+
+
+@settings(max_examples=40, deadline=None)
+@given(name=st.sampled_from(_taken_names()))
+def test_names_of_importable_modules_and_distributions_are_refused(tmp_path_factory, name):
+    """Property (issue 25, item 2): `cpfw new plugin numpy` (or os, pytest, pip, ...) is refused
+    before any file is written; `pip install -e pytest` would replace the user's pytest."""
+    out = tmp_path_factory.mktemp("new")
+    with pytest.raises(ParameterError, match="is taken: it is"):
+        write_plugin(name, out)
+    assert not any(out.iterdir())
+
+
+@pytest.mark.parametrize(
+    "name", ["numpy", "os", "sys", "json", "xarray", "pytest", "setuptools", "pip"]
+)
+def test_the_issue_names_are_refused_by_the_cli(tmp_path, capsys, name):
+    assert main(["new", "plugin", name, "--out", str(tmp_path)]) == 2
+    assert "is taken" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+
+
+@settings(max_examples=10, deadline=None)
+@given(suffix=st.text("abcdefghijklmnopqrstuvwxyz0123456789", min_size=6, max_size=10))
+def test_fresh_names_are_accepted(tmp_path_factory, suffix):
+    name = f"zq{suffix}"
+    write_plugin(name, tmp_path_factory.mktemp("new"))
