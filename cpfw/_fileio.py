@@ -2,7 +2,9 @@
 
 Every file cpfw writes (a cell file, ``spec.json``, ``results.nc``, ``cpfw simulate --out``) is
 written to a temporary name in the destination folder and then renamed onto its name, so a reader
-sees the old file or the complete new one, never a partial file. An operating-system error becomes
+sees the old file or the complete new one, never a partial file. A destination that exists and is
+not a regular file is never replaced: a character device or a FIFO (``/dev/null``, a named pipe)
+is written through, anything else (a socket, a block device) is refused. An operating-system error becomes
 a :class:`~cpfw.errors.StorageError` that names the path and says what to do, e.g. ``no space left
 on device: results/cells/CPF__run0003.nc (free some space and run again; finished cells are
 kept)`` (docs/architecture.md#storage).
@@ -12,6 +14,8 @@ from __future__ import annotations
 
 import errno
 import os
+import stat
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -82,14 +86,70 @@ def ensure_dir(path: str | Path, note: str = "") -> Path:
     return path
 
 
+def _special_kind(path: Path) -> str | None:
+    """None for a new path or a regular file (through symlinks); else what ``path`` is."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return None
+    if stat.S_ISREG(mode):
+        return None
+    if stat.S_ISCHR(mode):
+        return "character device"
+    if stat.S_ISFIFO(mode):
+        return "FIFO"
+    if stat.S_ISDIR(mode):
+        return "folder"
+    if stat.S_ISBLK(mode):
+        return "block device"
+    if stat.S_ISSOCK(mode):
+        return "socket"
+    return "special file"
+
+
+def _payload_bytes(payload: bytes | Any) -> bytes:
+    """The bytes of ``payload`` (a Dataset is written as netCDF4 in a private temporary folder)."""
+    if isinstance(payload, bytes | bytearray):
+        return bytes(payload)
+    with tempfile.TemporaryDirectory(prefix="cpfw-") as d:
+        tmp = Path(d) / "payload.nc"
+        payload.to_netcdf(tmp, engine="netcdf4")
+        return tmp.read_bytes()
+
+
+def _write_through(path: Path, payload: bytes | Any, kind: str, note: str) -> None:
+    """Write into an existing character device or FIFO in place (never replace the node)."""
+    if kind not in ("character device", "FIFO"):
+        err = StorageError(
+            f"{path} is a {kind}, not a regular file: cpfw writes regular files, character "
+            "devices and FIFOs only (choose a file name)"
+        )
+        err.errno = errno.EISDIR if kind == "folder" else errno.EINVAL
+        raise err
+    try:
+        data = _payload_bytes(payload)
+        with open(path, "wb", buffering=0) as f:
+            view = memoryview(data)
+            while view:
+                n = f.write(view)
+                view = view[n:]
+    except OSError as exc:
+        raise storage_error(exc, path, note) from exc
+
+
 def write_atomic(path: str | Path, payload: bytes | Any, note: str = "") -> None:
     """Write ``payload`` (bytes, or an ``xarray.Dataset`` as netCDF4) to ``path`` atomically.
 
     The data go to ``.<name>.tmp-<pid>`` in the same folder, which is then renamed onto ``path``;
-    the temporary file is removed on any error. An OS error (disk full, read-only folder) is a
+    the temporary file is removed on any error. An existing character device or FIFO is written
+    through instead (it is never replaced), any other non-regular ``path`` is a StorageError. An OS error (disk full, read-only folder) is a
     :class:`StorageError` naming ``path``; ``path`` itself is untouched by a failed write.
     """
     path = Path(path)
+    kind = _special_kind(path)
+    if kind is not None:
+        _write_through(path, payload, kind, note)
+        return
     tmp = path.with_name(f".{path.name[:200]}.tmp-{os.getpid()}")
     try:
         if isinstance(payload, bytes | bytearray):
