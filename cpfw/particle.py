@@ -136,6 +136,9 @@ class ParticleFilter(FilterBase):
     """
 
     name = "bootstrap"
+    #: whether :meth:`keep_history` records a global genealogy (False for a subclass that
+    #: resamples per component, the local PF, which has none)
+    keeps_genealogy = True
 
     def __init__(
         self,
@@ -430,6 +433,10 @@ class ParticleFilter(FilterBase):
         """Record, from now on, every step's particles, log-weights and ancestors (the
         genealogy) for the particle smoothers (docs/method.md#smoothers); call before the first
         step. Costs M N (d_x + 2) numbers."""
+        if not self.keeps_genealogy:
+            raise ParameterError(
+                "filter", f"{self.name!r} resamples per component: it has no global genealogy"
+            )
         if self.n != 0:
             raise RuntimeError("keep_history() must be called before the first step")
         self._history = {"particles": [], "log_weights": [], "ancestors": []}

@@ -134,7 +134,8 @@ class UnscentedKalmanFilter(GaussianFilter):
     Parameters
     ----------
     alpha, beta, kappa : float
-        filterpy's scaled sigma points: spread alpha^2 (d_x + kappa); the defaults (1, 2, 0) put
+        Scaled sigma points (filterpy's): spread alpha^2 (d_x + kappa), beta the prior's kurtosis
+        correction. The defaults (1, 2, 0) put
         the 2 d_x points at m +- sqrt(d_x) columns of sqrt(P) with weight 0 on the centre for the
         mean (Särkkä's choice for the continuous-time UKF), beta = 2 for Gaussian priors.
     h : float, optional

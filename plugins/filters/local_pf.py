@@ -239,6 +239,9 @@ class LocalPF(ParticleFilter):
     """
 
     name = "lpf"
+    keeps_genealogy = (
+        False  # local resampling: no global ancestors (the particle smoothers refuse it)
+    )
     estimates_log_likelihood = False
     log_likelihood_target = (
         "none: a local particle filter does not estimate log p(y_1:n) (NaN); "

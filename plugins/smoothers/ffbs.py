@@ -43,13 +43,27 @@ __all__ = ["FFBS", "check_particle_filter"]
 
 def check_particle_filter(filter, who: str) -> None:
     """Refuse a filter that cannot keep a particle history (a ParameterError naming ``filter``)."""
-    if not callable(getattr(filter, "keep_history", None)):
+    if not callable(getattr(filter, "keep_history", None)) or not getattr(
+        filter, "keeps_genealogy", True
+    ):
         raise ParameterError(
             "filter",
-            f"{who} smooths a particle filter (bootstrap, auxiliary); "
-            f"{getattr(filter, 'name', filter)!r} keeps no particle history (for kalman, ekf, "
-            "ukf use rts)",
+            f"{who} smooths a particle filter with a global genealogy (bootstrap, auxiliary, with "
+            f"or without a constraint); {getattr(filter, 'name', filter)!r} keeps no particle "
+            "history (for kalman, ekf, ukf use rts)",
         )
+
+
+def _recorded(filter, out) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(particles (M, N, d_x), log_weights (M, N), ancestors (M, N)) of the filter's run, checked
+    to cover every step of ``out``."""
+    h = filter.history()
+    if h["particles"].shape[0] != out.sizes["time"]:
+        raise RuntimeError(
+            f"{filter.name!r} recorded {h['particles'].shape[0]} of {out.sizes['time']} steps: "
+            "its update does not go through ParticleFilter._finish_update"
+        )
+    return h["particles"], h["log_weights"], h["ancestors"]
 
 
 def _draw_index(cw: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -62,14 +76,15 @@ class FFBS(SmootherBase):
 
     Parameters
     ----------
-    filter : a fresh particle filter (``bootstrap``, ``auxiliary``) without a constraint, whose
-        kernel has a transition density (``exact_linear``; ``euler_maruyama`` with one step per
-        window and additive noise).
+    filter : ParticleFilter
+        A fresh particle filter without a constraint whose kernel has a transition density
+        (``exact_linear``; ``euler_maruyama`` with one step per window and additive noise).
     n_draws : int >= 2
         Number of backward paths.
     rng : int, SeedSequence or Generator
         The source of the backward draws.
-    method : {"rejection", "direct"}
+    method : {"direct", "rejection"}
+        The backward sampler: all N weights per draw, or proposals from w_n accepted by f / f_max.
     max_tries : int >= 1
         Proposals per draw and step of the rejection sampler before the direct draw.
     """
@@ -107,8 +122,7 @@ class FFBS(SmootherBase):
         return cfg
 
     def _backward(self, out):
-        hist = self.filter.history()
-        X, logw = hist["particles"], hist["log_weights"]
+        X, logw = _recorded(self.filter, out)[:2]
         M, N, d = X.shape
         K, rng = self.n_draws, self.rng
         idx = np.empty((M, K), dtype=np.int64)

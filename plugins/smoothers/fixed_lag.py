@@ -31,14 +31,25 @@ from cpfw.rng import RngLike
 from cpfw.smoothing import SmootherBase
 from cpfw.validation import check_int
 
-from .ffbs import _draw_index, check_particle_filter
+from .ffbs import _draw_index, _recorded, check_particle_filter
 
 __all__ = ["FixedLag"]
 
 
 class FixedLag(SmootherBase):
-    """The fixed-lag smoother; see the module docstring. ``lag`` (int >= 0) in observation steps,
-    ``n_draws`` marginal draws per time, ``rng`` for them."""
+    """The fixed-lag smoother; see the module docstring.
+
+    Parameters
+    ----------
+    filter : ParticleFilter
+        A fresh particle filter (any kernel, with or without a constraint).
+    lag : int >= 0
+        The lag L in observation steps (0: the filter).
+    n_draws : int >= 1
+        Marginal draws per time in ``draws``.
+    rng : int, SeedSequence or Generator
+        The source of the draws.
+    """
 
     name = "fixed_lag"
     draws_are_paths = False
@@ -59,8 +70,7 @@ class FixedLag(SmootherBase):
         return cfg
 
     def _backward(self, out):
-        hist = self.filter.history()
-        X, logw, anc = hist["particles"], hist["log_weights"], hist["ancestors"]
+        X, logw, anc = _recorded(self.filter, out)
         M, N, d = X.shape
         mean, var = np.empty((M, d)), np.empty((M, d))
         draws = np.empty((self.n_draws, M, d))

@@ -172,6 +172,10 @@ def test_smoothers_refuse_what_they_cannot_smooth():
     with pytest.raises(cpfw.ParameterError, match="steps of h"):  # 10 Euler steps per window
         cpfw.make_smoother("ffbs", cpfw.make_filter("bootstrap", euler, N=10))
     cpfw.make_smoother("fixed_lag", cpfw.make_filter("bootstrap", euler, N=10))  # needs no density
+    l96 = cpfw.make_model("lorenz96", d_x=8, n_obs=3, rng=0)
+    for name in ("ffbs", "fixed_lag"):  # local resampling: no global genealogy
+        with pytest.raises(cpfw.ParameterError, match="genealogy"):
+            cpfw.make_smoother(name, cpfw.make_filter("lpf", l96, N=10))
     with pytest.raises(cpfw.ParameterError, match="n_draws"):
         cpfw.make_smoother("ffbs", pf, n_draws=1)
     with pytest.raises(cpfw.ParameterError, match="method"):
