@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 # The gallery runs every example in its fast mode, headless, one BLAS thread (before numpy).
@@ -11,6 +12,9 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(
+    0, str(HERE / "_ext")
+)  # cpfw_sphinx: offline MathJax, docstring links, plugin tables
 
 import cpfw  # noqa: E402  (the installed package: pip install -e ".[docs]")
 
@@ -27,6 +31,7 @@ extensions = [
     "sphinx.ext.mathjax",
     "numpydoc",
     "sphinx_gallery.gen_gallery",
+    "cpfw_sphinx",
 ]
 
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
@@ -72,8 +77,15 @@ sphinx_gallery_conf = {
 # -- HTML -----------------------------------------------------------------------------------------
 html_theme = "pydata_sphinx_theme"
 html_title = f"cpfw {release}"
+templates_path = ["_templates"]
+# The left sidebar shows the whole site on every page (the theme's section navigation is empty on
+# top-level pages).
+html_sidebars = {"**": ["sidebar-site-nav"]}
 html_theme_options = {
     "navigation_with_keys": False,
     "show_toc_level": 2,
 }
-html_static_path: list[str] = []
+html_static_path: list[str] = ["_static"]  # cpfw_sphinx adds the staged MathJax
+html_css_files = ["cpfw.css"]
+# MathJax 3 from the build itself (docs/_ext/cpfw_sphinx.py); the SVG output needs no web fonts.
+mathjax3_config = {"svg": {"fontCache": "global"}}
