@@ -2,6 +2,7 @@
 
 - :func:`nmse_vs`: NMSE against a sweep dim per filter (the CPF paper's Fig. 1), with a reference
   line at NMSE = 1 ("no skill": the error of estimating 0).
+- :func:`nmse_by_filter`: NMSE per filter at one point (a spec without a sweep), every run shown.
 - :func:`rmse_vs_time`: RMSE against time per filter.
 - :func:`posterior_kde`: marginal posterior densities of chosen state components at one time,
   a weighted Gaussian KDE of the kept particles (scipy.stats.gaussian_kde with weights), the true
@@ -36,6 +37,7 @@ from .errors import ParameterError
 __all__ = [
     "BANDS",
     "nmse_vs",
+    "nmse_by_filter",
     "rmse_vs_time",
     "posterior_kde",
     "calibration",
@@ -81,18 +83,42 @@ def _check_band(band: str) -> str:
     return band
 
 
+def _runs(n: int) -> str:
+    return f"{n} run{'' if n == 1 else 's'}"
+
+
 def band_label(band: str, n_runs: int) -> str:
-    """What the band of :func:`_band` shows, for the legend."""
+    """What the band of :func:`_band` shows, for the legend (one run has no band)."""
+    if n_runs == 1:
+        return "line: the one run (no band: a band needs 2 runs or more)"
     if band == "sem":
-        return f"line: mean, band: ±1 standard error of the mean over {n_runs} runs"
+        return f"line: mean, band: ±1 standard error of the mean over {_runs(n_runs)}"
     lo, hi = (int(round(100 * q)) for q in _QUANTILES)
-    return f"line: median, band: {lo}–{hi} % quantiles over {n_runs} runs"
+    return f"line: median, band: {lo}–{hi} % quantiles over {_runs(n_runs)}"
 
 
-def _band(ax, x, vals: np.ndarray, label: str, color, band: str = "sem") -> None:
+def failed_label(vals: np.ndarray, unit: str) -> str:
+    """The legend's count of failed (NaN) entries of ``vals`` (runs, points), or ``""``.
+
+    ``unit="cells"``: each NaN entry is a failed cell (NMSE against a sweep dim: a run fails at
+    some sweep values and not others), ``"(10 of 40 cells failed)"``. ``unit="runs"``: a run with
+    any NaN entry failed (RMSE against time: a failed run is NaN from its failed step on),
+    ``"(2 of 5 runs failed)"``.
+    """
+    bad = ~np.isfinite(vals)
+    if unit == "cells":
+        n, of = int(bad.sum()), int(bad.size)
+    else:
+        n, of = int(bad.reshape(bad.shape[0], -1).any(axis=1).sum()), int(bad.shape[0])
+    return f" ({n} of {of} {unit} failed)" if n else ""
+
+
+def _band(
+    ax, x, vals: np.ndarray, label: str, color, band: str = "sem", unit: str = "cells"
+) -> None:
     """Per column of ``vals`` (runs, len(x)): mean +- 1 s.e.m., or median and a quantile band.
 
-    NaN (failed) runs are left out.
+    NaN (failed) entries are left out and counted in the legend (:func:`failed_label`).
     """
     ok = np.isfinite(vals)
     n = ok.sum(axis=0)
@@ -110,8 +136,7 @@ def _band(ax, x, vals: np.ndarray, label: str, color, band: str = "sem") -> None
                 warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN column stays NaN
                 centre = np.nanmedian(vals, axis=0)
                 lo, hi = np.nanquantile(vals, _QUANTILES, axis=0)
-    n_failed = int((~ok).any(axis=tuple(range(1, vals.ndim))).sum()) if vals.ndim > 1 else 0
-    lab = label + (f" ({n_failed} runs failed)" if n_failed else "")
+    lab = label + (failed_label(vals, unit) if vals.ndim > 1 else "")
     (line,) = ax.plot(x, centre, marker="o" if len(x) < 30 else None, label=lab, color=color)
     ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
 
@@ -193,6 +218,53 @@ def nmse_vs(
     return fig
 
 
+def nmse_by_filter(
+    ds: xr.Dataset,
+    *,
+    path: str | Path | None = None,
+    title: str | None = None,
+    **sel,
+) -> Figure:
+    """NMSE per filter at one point (a spec that sweeps nothing): each run's NMSE as a dot, the
+    mean over runs with +-1 standard error of the mean, and the "no skill" line at 1.
+
+    ``ds``: a results Dataset; sweep dims of size > 1 are selected with ``sel``. Failed runs
+    (NaN) are left out and counted in the tick label.
+    """
+    da = select_point(ds["nmse"], ("filter", "run"), sel).transpose("filter", "run")
+    filters = [str(f) for f in da["filter"].values]
+    fig = _figure(max(4.8, 1.1 * len(filters) + 2.4), 4.4)
+    ax = fig.add_subplot()
+    labels = []
+    for i, f in enumerate(filters):
+        v = da.sel(filter=f).values.astype(float)
+        ok = v[np.isfinite(v)]
+        jitter = np.linspace(-0.15, 0.15, v.size) if v.size > 1 else np.zeros(1)
+        ax.plot(i + jitter[np.isfinite(v)], ok, "o", color=f"C{i}", alpha=0.45, ms=4)
+        if ok.size:
+            sem = ok.std(ddof=1) / np.sqrt(ok.size) if ok.size > 1 else 0.0
+            ax.errorbar(i, ok.mean(), yerr=sem, fmt="s", color=f"C{i}", ms=8, capsize=6)
+        labels.append(f + failed_label(v[None, :], "cells"))
+    ax.axhline(1.0, color="k", ls=":", lw=1.2, label="NMSE = 1: no skill")
+    ax.set_xticks(range(len(filters)), labels, fontsize=8)
+    ax.set_ylabel("NMSE")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3, axis="y")
+    runs = da.sizes["run"]
+    where = ", ".join(f"{k} = {v}" for k, v in sel.items())
+    head = title or "NMSE per filter" + (f" ({where})" if where else "")
+    _title(ax, head, width=_wrap_width(fig, 10))
+    from matplotlib.lines import Line2D
+
+    dots = Line2D([], [], marker="o", ls="", color="0.4", alpha=0.45)
+    mean = Line2D([], [], marker="s", ls="", color="0.3")
+    extra = [(dots, f"one run ({_runs(runs)})"), (mean, "mean ± 1 s.e.m. over runs")]
+    _legend(fig, ax, extra, loc="outside lower center", ncol=3)
+    if path is not None:
+        save(fig, path)
+    return fig
+
+
 def rmse_vs_time(
     ds: xr.Dataset,
     *,
@@ -201,18 +273,27 @@ def rmse_vs_time(
     band: str = "sem",
     **sel,
 ) -> Figure:
-    """RMSE against time per filter with a band over runs (sweep dims selected with ``sel``)."""
+    """RMSE against time per filter with a band over runs (sweep dims selected with ``sel``).
+
+    The default title names the point (``sel``), and ``d_x`` when the results record the state
+    dimension (a ``state`` dim or a ``d_x`` attribute) and it is not a sweep dim.
+    """
     _check_band(band)
     da = select_point(ds["rmse"], ("filter", "run", "time"), sel).transpose("filter", "run", "time")
+    if "d_x" not in sel and "d_x" not in ds.dims:
+        d_x = ds.attrs.get("d_x", ds.sizes.get("state"))
+        if d_x is not None:
+            sel = {"d_x": int(d_x), **sel}
     fig = _figure(6.8, 4.8)
     ax = fig.add_subplot()
     t = ds["time"].values
     for i, f in enumerate(da["filter"].values):
-        _band(ax, t, da.sel(filter=f).values, str(f), f"C{i}", band)
+        _band(ax, t, da.sel(filter=f).values, str(f), f"C{i}", band, unit="runs")
     ax.set_xlabel("time")
     ax.set_ylabel("RMSE")
     where = ", ".join(f"{k}={v}" for k, v in sel.items())
-    _title(ax, title or ("RMSE against time" + (f" ({where})" if where else "")))
+    runs = da.sizes["run"]
+    _title(ax, title or ("RMSE against time" + f" ({where + ', ' if where else ''}{_runs(runs)})"))
     ax.grid(alpha=0.3)
     _legend(fig, ax, [_band_handle(band, da.sizes["run"])], loc="outside lower center", ncol=2)
     if path is not None:
@@ -334,6 +415,16 @@ def _focus(kept: xr.Dataset, focus: str | None) -> int:
     return 0
 
 
+def _spread(x: np.ndarray, w: np.ndarray) -> bool:
+    """Whether a marginal is drawn as a density (ESS >= 2 and a spread), not a point mass."""
+    ok = np.isfinite(x) & np.isfinite(w) & (w > 0)
+    if ok.sum() < 2:
+        return False
+    w = w[ok] / w[ok].sum()
+    x = x[ok]
+    return 1.0 / float(np.sum(w**2)) >= 2 and float(np.sqrt(w @ (x - w @ x) ** 2)) >= 1e-12
+
+
 def _x_range(x: np.ndarray, w: np.ndarray, truth: float) -> tuple[float, float]:
     """The focus marginal's 0.5-99.5 % weighted quantiles widened by 3 KDE bandwidths, and the
     truth, with a margin."""
@@ -376,10 +467,11 @@ def posterior_kde(
         (state index 0 is X_1). Each panel names d_x and the run.
     time : kept time (model units); None takes the only kept time.
     run : the run the particles come from (named in the panels).
-    focus : the filter whose marginal (with the truth) sets each panel's x-range; default: the
-        first constrained filter, else the first. A filter whose weights sit on one point
-        (ESS < 2) is drawn as a marked vertical line; outside the range, as an arrow at the edge
-        with its value.
+    focus : the filter whose marginal (with the truth) is always inside each panel's x-range;
+        default: the first constrained filter, else the first. The range also covers every other
+        filter drawn as a density (0.5-99.5 % weighted quantiles and 3 bandwidths), so no density
+        is cut off. A filter whose weights sit on one point (ESS < 2) is drawn as a marked
+        vertical line; outside the range, as an arrow at the edge with its value.
     """
     kts = kept["kept_time"].values
     if time is None:
@@ -407,6 +499,10 @@ def posterior_kde(
         ws = np.exp(kept["log_weights"].values[:, k, :])
         truth = float(kept["truth"].values[k, c])
         lo, hi = _x_range(xs[fi], ws[fi], truth)
+        for i in range(len(filters)):  # every drawn density whole, not only the focus's
+            if i != fi and _spread(xs[i], ws[i]):
+                lo_i, hi_i = _x_range(xs[i], ws[i], truth)
+                lo, hi = min(lo, lo_i), max(hi, hi_i)
         grid = np.linspace(lo, hi, n_grid)
         masses = []
         for i, f in enumerate(filters):

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import sys
+import time
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
@@ -152,7 +153,7 @@ def _workers_used(executor: Any, max_workers: int | None, todo: list) -> int | N
 
 
 class Summary(dict):
-    """Counts of the last :func:`compare` call: total, computed, skipped, failed."""
+    """Counts of the last :func:`compare` call: total, computed, skipped, failed, wall (s)."""
 
 
 #: Counts of the most recent :func:`compare` in this process (for the CLI's report).
@@ -210,6 +211,7 @@ def compare(
         attributes ``spec`` and ``config`` (docs/architecture.md#results) and the provenance attributes
         of :mod:`cpfw.harness.provenance`.
     """
+    t_start = time.perf_counter()
     spec = load_spec(spec)
     if not (executor in EXECUTORS or isinstance(executor, str) and "://" in executor) and not (
         type(executor).__name__ == "Client"
@@ -264,6 +266,7 @@ def compare(
         skipped=len(keys) - len(todo),
         failed=sum(int(c["failed"]) for c in cells.values()),
         failed_now=failed,
+        wall=time.perf_counter() - t_start,
     )
     return results
 

@@ -127,10 +127,9 @@ def _exec_kwargs(args) -> dict:
 
 def _report(out, summary, first: list[str] | None = None) -> int:
     """The summary line on stdout; with failed cells one line on stderr (the first failure) and 1."""
-    print(
-        f"{out}: {summary['total']} cells ({summary['computed']} computed, "
-        f"{summary['skipped']} skipped, {summary['failed']} failed)"
-    )
+    from .progress import summary_line
+
+    print(summary_line(summary, str(out)))
     if summary["failed"]:
         where = f" (first: {first[0].strip()})" if first else ""
         print(
@@ -174,8 +173,11 @@ def _cmd_run(args) -> int:
 def _cmd_plot(args) -> int:
     from .reproduce import plot_any
 
-    for p in plot_any(args.dir, name="DIR"):
+    notes: list[str] = []
+    for p in plot_any(args.dir, name="DIR", notes=notes):
         print(f"wrote {p}")
+    for note in notes:
+        print(f"cpfw: {note}", file=sys.stderr)
     return 0
 
 
@@ -200,14 +202,17 @@ def _cmd_reproduce(args) -> int:
     checked = _expected_specs(args) if args.check or args.update_expected else {}
     if args.from_dir is not None:
         return _update_from_dir(args, checked)
+    from .progress import summary_line
+
     res = reproduce(args.experiment, quick=args.quick, out=args.out, **kw)
-    failed = int(res["fig1"]["failed"].sum()) + int(res["fig2"]["failed"].sum())
+    failed = int(res["summary"]["failed"])
     for line in _nmse_table(res["fig1"]):
         print(line)
     out = res["out"]
     print(f"results: {out / 'fig1' / 'results.nc'}, {out / 'fig2' / 'results.nc'}")
     for p in res["pngs"]:
         print(f"wrote {p}")
+    print(summary_line(res["summary"], str(out)))
     status = 0
     if failed:
         print(f"cpfw: {failed} cells failed (see the 'error' variable)", file=sys.stderr)

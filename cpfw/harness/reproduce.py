@@ -42,14 +42,18 @@ def spec_path(name: str) -> Path:
     return Path(str(p))
 
 
-def plot_dir(out: str | Path, prefix: str = "") -> list[Path]:
+def plot_dir(out: str | Path, prefix: str = "", notes: list[str] | None = None) -> list[Path]:
     """Draw what an experiment directory's spec asks for (``[plot]``) and return the PNG paths.
 
-    NMSE against ``plot.nmse_vs`` (default: the only sweep dim), RMSE against time (other sweep
-    dims at their last value, or ``plot.rmse_at``), the calibration figure (coverage and rank
-    histograms at the last value of every sweep dim) when the cells carry scores, and with kept
-    particles the KDE panel of ``plot.kde`` (default: run 0, the first kept time, the first four
-    components; the x-ranges follow the first constrained filter).
+    NMSE against ``plot.nmse_vs`` (default: the only sweep dim; with no sweep, the NMSE per
+    filter with every run), RMSE against time (other sweep dims at their last value, or
+    ``plot.rmse_at``), the calibration figure (coverage and rank histograms at the last value of
+    every sweep dim) when the cells carry scores, and with kept particles the KDE panel of
+    ``plot.kde`` (default: run 0, the first kept time, the first four components; the x-ranges
+    follow the first constrained filter). The keys: docs/user-guide.md#plot-table.
+
+    ``notes``: a list that receives one line per figure not drawn, with the reason and the key
+    that would draw it (several sweep dims and no ``nmse_vs``).
     """
     from .. import plot
     from .filter_coords import filter_coords
@@ -64,17 +68,32 @@ def plot_dir(out: str | Path, prefix: str = "") -> list[Path]:
     pre = f"{prefix}_" if prefix else ""
     title = spec.title or None
     dim = spec.plot.get("nmse_vs") or (dims[0] if len(dims) == 1 else None)
+    fixed = _fixed_point(spec)
     if dim is not None:
         others = {d: res[d].values[-1] for d in dims if d != dim}
         p = out.parent / f"{pre}nmse.png" if prefix else out / "nmse.png"
         plot.nmse_vs(res, dim, path=p, title=title, **others)
         paths.append(p)
+    elif not dims:
+        p = out.parent / f"{pre}nmse.png" if prefix else out / "nmse.png"
+        where = ", ".join(f"{k} = {v}" for k, v in fixed.items())
+        head = f"{title}: NMSE per filter" if title else "NMSE per filter"
+        plot.nmse_by_filter(res, path=p, title=head + (f" ({where})" if where else ""))
+        paths.append(p)
+    elif notes is not None:
+        notes.append(
+            f"{out}: no nmse.png: the spec sweeps {', '.join(dims)}; set [plot] nmse_vs to one "
+            "of them (docs/user-guide.md#plot-table)"
+        )
     if res.sizes["time"] > 0:
         at = dict(spec.plot.get("rmse_at", {}))
         for d in dims:
             at.setdefault(d, res[d].values[-1])
         p = out.parent / f"{pre}rmse.png" if prefix else out / "rmse.png"
-        plot.rmse_vs_time(res, path=p, **at)
+        where = ", ".join(f"{k} = {v}" for k, v in {**fixed, **at}.items())
+        runs = res.sizes["run"]
+        head = f"RMSE against time ({where + ', ' if where else ''}{runs} run{'s' * (runs != 1)})"
+        plot.rmse_vs_time(res, path=p, title=f"{title}: {head}" if title else head, **at)
         paths.append(p)
     if "coverage" in res and np.isfinite(res["coverage"].values).any():
         at = {d: res[d].values[-1] for d in dims}
@@ -123,7 +142,15 @@ def plot_dir(out: str | Path, prefix: str = "") -> list[Path]:
     return paths
 
 
-def plot_any(path: str | Path, *, name: str = "DIR") -> list[Path]:
+def _fixed_point(spec) -> dict[str, Any]:
+    """The model's state dimension ``d_x`` when the spec fixes it (not a sweep), for titles."""
+    d_x = spec.model.get("d_x")
+    if d_x is None or "d_x" in spec.dims or not isinstance(d_x, int | float):
+        return {}
+    return {"d_x": d_x}
+
+
+def plot_any(path: str | Path, *, name: str = "DIR", notes: list[str] | None = None) -> list[Path]:
     """:func:`plot_dir` on an experiment directory, or on each experiment of a directory of
     experiments (figures ``<experiment>_nmse.png`` ... next to them, as ``reproduce`` writes).
 
@@ -136,7 +163,7 @@ def plot_any(path: str | Path, *, name: str = "DIR") -> list[Path]:
     if is_experiment(p):
         if not (p / "results.nc").is_file():
             raise ParameterError(name, f"{str(path)!r} has no results.nc yet")
-        return plot_dir(p)
+        return plot_dir(p, notes=notes)
     subs = experiment_dirs(p)
     if not subs:
         what = "does not exist" if not p.exists() else "holds no experiment (no spec.json)"
@@ -146,7 +173,7 @@ def plot_any(path: str | Path, *, name: str = "DIR") -> list[Path]:
     paths: list[Path] = []
     for sub in subs:
         if (sub / "results.nc").is_file():
-            paths += plot_dir(sub, prefix=sub.name)
+            paths += plot_dir(sub, prefix=sub.name, notes=notes)
     return paths
 
 
@@ -160,9 +187,13 @@ def reproduce(
 ) -> dict[str, Any]:
     """Run a shipped experiment and draw its figures.
 
-    Returns ``{"fig1": Dataset, "fig2": Dataset, "pngs": [paths], "out": Path}``.
+    Returns ``{"fig1": Dataset, "fig2": Dataset, "pngs": [paths], "out": Path, "summary":
+    counts}``, where ``summary`` adds up the experiments' cells (``total``, ``computed``,
+    ``skipped``, ``failed``) and holds the wall time in seconds (``wall``).
     """
-    from . import compare
+    import time
+
+    from . import compare, last_summary
 
     if name not in EXPERIMENTS:
         raise ParameterError(
@@ -170,10 +201,15 @@ def reproduce(
         )
     out = Path(out or (f"{name}-quick" if quick else name))
     results: dict[str, Any] = {"out": out, "pngs": []}
+    total = dict.fromkeys(("total", "computed", "skipped", "failed"), 0)
+    t0 = time.perf_counter()
     for stem in EXPERIMENTS[name]:
         tag = stem.rsplit("_", 1)[1]  # fig1 / fig2
         spec = spec_path(stem + ("_quick" if quick else ""))
         ds: xr.Dataset = compare(spec, out=out / tag, executor=executor, **kwargs)
         results[tag] = ds
+        for k in total:
+            total[k] += int(last_summary[k])
         results["pngs"] += plot_dir(out / tag, prefix=tag)
+    results["summary"] = {**total, "wall": time.perf_counter() - t0}
     return results

@@ -32,7 +32,11 @@ def test_nmse_band_is_mean_and_sem_over_runs(tmp_path):
     fig = plot.nmse_vs(ds, "d_x", path=tmp_path / "nmse.png")
     ax = fig.axes[0]
     lines = ax.get_lines()
-    assert [ln.get_label() for ln in lines] == ["A", "B (1 runs failed)", "NMSE = 1: no skill"]
+    assert [ln.get_label() for ln in lines] == [
+        "A",
+        "B (1 of 15 cells failed)",
+        "NMSE = 1: no skill",
+    ]
     assert lines[2].get_ydata()[0] == 1.0
     nmse = ds["nmse"].values
     for i, line in enumerate(lines[:2]):
@@ -186,3 +190,53 @@ def test_calibration_figure_shows_coverage_and_rank_histograms():
     with pytest.raises(ParameterError) as info:
         plot.calibration(ds.drop_vars("coverage"))
     assert info.value.parameter == "ds"
+
+
+def test_failed_counts_are_cells_against_a_sweep_and_runs_against_time():
+    # 5 runs x 4 sweep values: two runs fail at two values each -> 4 failed cells, 2 failed runs
+    vals = np.ones((5, 4))
+    vals[1, [0, 3]] = np.nan
+    vals[3, [1, 2]] = np.nan
+    assert plot.failed_label(vals, "cells") == " (4 of 20 cells failed)"
+    assert plot.failed_label(vals, "runs") == " (2 of 5 runs failed)"
+    assert plot.failed_label(np.ones((3, 2)), "cells") == ""
+    ds = results(np.random.default_rng(1))
+    ds["nmse"][0, 1:3, :2] = np.nan  # filter A: runs 1, 2 at d_x = 10, 20: 4 cells
+    labels = [ln.get_label() for ln in plot.nmse_vs(ds, "d_x").axes[0].get_lines()]
+    assert labels[0] == "A (4 of 15 cells failed)"
+    ds["rmse"][0, 1, 0, 2:] = np.nan  # run 1 fails at its third step
+    fig = plot.rmse_vs_time(ds, d_x=10)
+    assert fig.axes[0].get_lines()[0].get_label() == "A (1 of 5 runs failed)"
+
+
+def test_one_run_is_named_in_the_singular_and_has_no_band():
+    ds = results(np.random.default_rng(2)).isel(run=[0])
+    fig = plot.rmse_vs_time(ds, d_x=20)
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert legend[-1] == "line: the one run (no band: a band needs 2 runs or more)"
+    assert "1 runs" not in " ".join(legend) and "1 runs" not in fig.axes[0].get_title()
+    assert "d_x=20" in fig.axes[0].get_title() and "1 run)" in fig.axes[0].get_title()
+
+
+def test_nmse_by_filter_shows_every_run_and_the_mean(tmp_path):
+    ds = results(np.random.default_rng(3)).isel(d_x=0, drop=True)
+    fig = plot.nmse_by_filter(ds, path=tmp_path / "nmse.png", title="no sweep")
+    ax = fig.axes[0]
+    ticks = [t.get_text() for t in ax.get_xticklabels()]
+    assert ticks == ["A", "B"]
+    dots = [ln for ln in ax.get_lines() if ln.get_marker() == "o"]
+    np.testing.assert_allclose(np.sort(dots[0].get_ydata()), np.sort(ds["nmse"].values[0]))
+    assert (tmp_path / "nmse.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_every_density_is_drawn_whole_not_only_the_focus():
+    # B (an ensemble, equal weights) sits 3 units right of the focus A: its density is not cut
+    rng = np.random.default_rng(6)
+    ds = kept(rng, np.full(400, -np.log(400)))
+    ds = ds.assign_coords(constraint=("filter", ["barrier", "none"]))  # A is the focus
+    fig = plot.posterior_kde(ds, [0])
+    curves = {ln.get_label(): ln for ln in fig.axes[0].get_lines()}
+    for f in ("A", "B"):
+        grid, dens = curves[f].get_xdata(), curves[f].get_ydata()
+        assert np.trapezoid(dens, grid) == pytest.approx(1.0, abs=0.01), f
+        assert dens[0] < 0.01 * dens.max() and dens[-1] < 0.01 * dens.max(), f

@@ -45,7 +45,7 @@ def test_a_harness_spec_uses_them_by_name(env, tmp_path):
     out = tmp_path / "res"
     spec = PACKAGE / "cpfw_example_plugin" / "spec.toml"
     printed = env.cpfw("run", str(spec), "--out", str(out), "--workers", "2", "--quiet")
-    assert "8 cells (8 computed, 0 skipped, 0 failed)" in printed
+    assert "8 cells: 8 computed, 0 skipped (resumed), 0 failed; wall " in printed
     res = cpfw.load(out)
     assert list(res["filter"].values) == ["PF", "PF_em", "BoxPF", "CPF"]
     assert int(res["failed"].sum()) == 0

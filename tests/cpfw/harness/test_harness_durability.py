@@ -73,7 +73,10 @@ def test_sigkill_then_rerun_resumes(tmp_path):
         timeout=120,
     )
     assert res.returncode == 0, res.stderr
-    assert f"({10 - len(before)} computed, {len(before)} skipped, 0 failed)" in res.stdout
+    assert (
+        f"{10 - len(before)} computed, {len(before)} skipped (resumed), 0 failed; wall"
+        in res.stdout
+    )
     after = snapshot(cells)
     assert len(after) == 10
     for name, stamp in before.items():  # finished cells were not recomputed nor rewritten

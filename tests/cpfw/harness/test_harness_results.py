@@ -133,11 +133,38 @@ def test_progress_bar_on_tty_only():
     mid = Progress(4, stream=FakeTTY(True))
     mid.finish_cell(False)
     assert "ETA" in mid.line() and "1/4" in mid.line()
-    for stream, quiet in ((FakeTTY(False), False), (FakeTTY(True), True)):
-        q = Progress(3, stream=stream, quiet=quiet)
-        q.finish_cell(False)
-        q.close()
-        assert stream.getvalue() == ""
+    quiet = FakeTTY(True)
+    q = Progress(3, stream=quiet, quiet=True)
+    q.finish_cell(False)
+    q.close()
+    assert quiet.getvalue() == ""
+
+
+def test_progress_lines_in_a_log():
+    # not a terminal (nohup, a CI log): whole lines, at most one per interval, and one at the end
+    log = FakeTTY(False)
+    p = Progress(4, stream=log, interval=3600.0)
+    p.skip(1)
+    p.finish_cell(False)
+    assert log.getvalue() == ""  # the interval has not passed
+    p.interval = 0.0
+    p.finish_cell(True)
+    p.finish_cell(False)
+    p.close()
+    lines = log.getvalue().splitlines()
+    assert "\r" not in log.getvalue()
+    assert lines[0].startswith("[") and "3/4 cells" in lines[0] and "failed 1" in lines[0]
+    assert "4/4 cells" in lines[-1] and "done 3" in lines[-1] and "skipped 1" in lines[-1]
+    assert len(lines) == 2  # close() after the last cell's line adds no duplicate
+
+
+def test_progress_in_a_log_from_a_real_run(tmp_path):
+    # a run whose stderr is a pipe writes progress lines into it while it runs and at the end
+    log = FakeTTY(False)
+    spec = {**SPEC, "output": {"keep": "metrics"}}
+    cpfw.compare(spec, out=tmp_path, executor="serial", progress_stream=log)
+    lines = log.getvalue().splitlines()
+    assert lines and "12/12 cells" in lines[-1] and "failed 0" in lines[-1]
 
 
 def test_cli_run_and_plot(tmp_path, capsys):
@@ -152,7 +179,7 @@ def test_cli_run_and_plot(tmp_path, capsys):
     )
     out = tmp_path / "out"
     assert main(["run", str(spec), "--out", str(out), "--executor", "serial", "--quiet"]) == 0
-    assert "4 cells (4 computed, 0 skipped, 0 failed)" in capsys.readouterr().out
+    assert "4 cells: 4 computed, 0 skipped (resumed), 0 failed; wall " in capsys.readouterr().out
     assert main(["plot", str(out)]) == 0
     printed = capsys.readouterr().out
     for png in ("nmse.png", "rmse.png", "posteriors.png"):
