@@ -15,11 +15,13 @@ from __future__ import annotations
 
 from typing import Any
 
+from . import threads  # noqa: F401  (first: OpenMP's wait policy before numba's first parallel call)
 from ._version import __version__
 from .errors import (
     CpfwError,
     DuplicatePluginError,
     LockedError,
+    MissingDependencyError,
     NumericalError,
     ParameterError,
     PluginError,
@@ -50,6 +52,7 @@ from .simulate import simulate
 __all__ = [
     "__version__",
     "CpfwError",
+    "MissingDependencyError",
     "ConstrainedKernel",
     "Constraint",
     "DuplicatePluginError",
