@@ -404,6 +404,7 @@ def results_dataset(study, tspec: TuneSpec, storage: str) -> xr.Dataset:
         np.array([str(t.user_attrs.get(_ERROR_ATTR, "")) for t in trials], dtype=object),
     )
     best = _best(study, optuna=_optuna())
+    _add_paired_differences(ds, trials, best)
     ds.attrs.update(
         objective=obj,
         direction=tspec.direction,
@@ -417,6 +418,67 @@ def results_dataset(study, tspec: TuneSpec, storage: str) -> xr.Dataset:
         cpfw_version=__version__,
     )
     return ds
+
+
+def _add_paired_differences(ds: xr.Dataset, trials: list, best) -> None:
+    """``diff_vs_best`` and ``diff_vs_best_se`` per trial (docs/tuning.md#noise), and the
+    baseline trial's number as the attribute ``baseline_trial`` (-1 if none completed)."""
+    from .noise import paired_difference
+
+    n = ds.sizes["trial"]
+    diff, se = np.full(n, np.nan), np.full(n, np.nan)
+    baseline = -1
+    for t in trials:
+        if t.user_attrs.get("cpfw_baseline") and t.state.name == "COMPLETE" and baseline < 0:
+            baseline = int(t.number)
+    if best is not None:
+        b = int(np.flatnonzero(ds["trial"].values == best.number)[0])
+        ref = ds["run_objective"].values[b]
+        for i in range(n):
+            pd = paired_difference(ds["run_objective"].values[i], ref)
+            diff[i], se[i] = pd.mean, pd.se
+    obj = ds["objective"].attrs.get("long_name", "objective").split(",")[0]
+    ds["diff_vs_best"] = (
+        "trial",
+        diff,
+        {"long_name": f"{obj} of the trial minus the best trial's, mean over paired runs"},
+    )
+    ds["diff_vs_best_se"] = (
+        "trial",
+        se,
+        {
+            "long_name": "standard error of diff_vs_best over the paired runs (same data, same draws)"
+        },
+    )
+    ds.attrs["baseline_trial"] = baseline
+
+
+def noise_lines(ds: xr.Dataset, best_number: int, objective: str) -> list[str]:
+    """What the best trial's lead is worth: against the baseline trial and the runner-up, the
+    paired difference with its SE and whether it is distinguishable (docs/tuning.md#noise)."""
+    from .noise import paired_difference
+
+    trial = ds["trial"].values
+    b = int(np.flatnonzero(trial == best_number)[0])
+    ref = ds["run_objective"].values[b]
+    done = np.flatnonzero(ds["state"].values == "COMPLETE")
+    lines = []
+    base = int(ds.attrs.get("baseline_trial", -1))
+    if base >= 0 and base != best_number:
+        i = int(np.flatnonzero(trial == base)[0])
+        pd = paired_difference(ref, ds["run_objective"].values[i])
+        lines.append(
+            f"against the baseline (trial {base}, the spec's values): {pd.words(objective)}"
+        )
+    elif base == best_number:
+        lines.append("the best trial is the baseline (the spec's own values)")
+    others = [i for i in done if i != b]
+    if others:
+        direction = -1.0 if ds.attrs.get("direction", "minimize") == "maximize" else 1.0
+        j = min(others, key=lambda i: direction * float(ds["objective"].values[i]))
+        pd = paired_difference(ref, ds["run_objective"].values[j])
+        lines.append(f"against the runner-up (trial {int(trial[j])}): {pd.words(objective)}")
+    return lines
 
 
 def _best(study, optuna):
@@ -435,6 +497,7 @@ def _write_best(out: Path, tspec: TuneSpec, ds: xr.Dataset, best) -> Path:
     comments = (
         f"cpfw tune: the best of {n} finished trials "
         f"(trial {best.number}): {tspec.objective} = {mean:.6g}{pm} over {tspec.spec.n_runs} runs",
+        *noise_lines(ds.assign_attrs(direction=tspec.direction), best.number, tspec.objective),
         f"replace the [filters.{tspec.label}] table of the spec with this one",
     )
     text = to_toml(f"filters.{tspec.label}", tspec.filter_table(best.params), comments)

@@ -86,7 +86,15 @@ def test_known_optimum_is_found(tmp_path):
     # outputs: the Dataset on disk, the spec fragment, the figures
     with xr.open_dataset(tmp_path / "tuning.nc") as disk:
         assert disk.sizes["trial"] == 40 and disk.attrs["best_trial"] == ds.attrs["best_trial"]
-    table = tomllib.loads((tmp_path / "best.toml").read_text())["filters"]["KO"]
+    # the best trial's lead, paired over runs: 0 against itself, >= 0 for every other trial
+    diff = ds["diff_vs_best"].values
+    assert diff[ds["trial"].values == best["trial"].values] == 0.0
+    assert np.all(diff[ds["state"].values == "COMPLETE"] >= 0.0)
+    assert ds.attrs["baseline_trial"] == 0
+    text = (tmp_path / "best.toml").read_text()
+    assert "# against the baseline (trial 0, the spec's values): nmse " in text
+    assert "# against the runner-up (trial " in text
+    table = tomllib.loads(text)["filters"]["KO"]
     assert table["filter"] == "known_optimum" and table["delay"] == 0.0
     assert table["a"] == float(best["a"]) and table["c"] == "on" and table["n"] == int(best["n"])
     for name in ("history.png", "params.png"):
