@@ -3,7 +3,7 @@
 ``erdogan2026``: the CPF paper's Fig. 1 (NMSE against d_x = 50..400, N = 100, 30 runs, M = 100;
 bootstrap PF, APF, barrier CPF) and Fig. 2 (one run at d_x = 400, weighted-KDE marginal posteriors
 of X_1, X_10, X_50, X_60 at t_75; the paper's names are 1-based, so these are state indices 0, 9,
-49, 59). ``quick=True`` runs the ``*_quick.toml`` variants (d_x = 20..80, 4 runs; Fig. 2 at
+49, 59). ``quick=True`` runs the ``*_quick.toml`` variants (d_x = 20..80, 8 runs of 50 observations; Fig. 2 at
 d_x = 80), about a minute on a laptop.
 
 Output layout (``out``)::

@@ -24,7 +24,15 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-__all__ = ["MATHJAX_ENTRY", "stage_mathjax", "external_resources", "link_docs_refs", "setup"]
+__all__ = [
+    "MATHJAX_ENTRY",
+    "stage_mathjax",
+    "external_resources",
+    "examples_without_figure",
+    "check_site",
+    "link_docs_refs",
+    "setup",
+]
 
 MATHJAX_ENTRY = "mathjax/tex-svg-full.js"
 # What the SVG bundle may load lazily (the accessibility menu, its speech engine, TeX input
@@ -109,6 +117,8 @@ def external_resources(site: Path) -> list[str]:
     site = Path(site)
     problems: list[str] = []
     for page in sorted(site.rglob("*.html")):
+        if page.relative_to(site).parts[0] in ("_static", "_sources"):
+            continue  # theme templates and page sources, not pages
         parser = _Loads()
         parser.feed(page.read_text(encoding="utf-8", errors="replace"))
         rel = page.relative_to(site)
@@ -125,6 +135,34 @@ def external_resources(site: Path) -> list[str]:
             if _is_external(url):
                 problems.append(f"{css.relative_to(site)}: css {url}")
     return problems
+
+
+class _Images(HTMLParser):
+    def __init__(self) -> None:
+        super().__init__()
+        self.classes: list[str] = []
+
+    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+        if tag == "img":
+            self.classes.append(dict(attrs).get("class") or "")
+
+
+def examples_without_figure(site: Path) -> list[str]:
+    """The gallery pages (``auto_examples/*.html``) that show no figure of their own.
+
+    sphinx-gallery marks the figures it captured from an example's run with the classes
+    ``sphx-glr-single-img`` / ``sphx-glr-multi-img``; a page without one has only the placeholder
+    thumbnail in the gallery.
+    """
+    out = []
+    for page in sorted((Path(site) / "auto_examples").glob("*.html")):
+        if page.name in ("index.html", "sg_execution_times.html"):
+            continue
+        parser = _Images()
+        parser.feed(page.read_text(encoding="utf-8", errors="replace"))
+        if not any("sphx-glr-single-img" in c or "sphx-glr-multi-img" in c for c in parser.classes):
+            out.append(page.name)
+    return out
 
 
 # -- docstring references to the docs pages become links -------------------------------------------
@@ -227,9 +265,26 @@ def setup(app) -> dict[str, Any]:
     return {"parallel_read_safe": True, "parallel_write_safe": True}
 
 
-if __name__ == "__main__":  # python docs/_ext/cpfw_sphinx.py docs/_build/html
-    found = external_resources(Path(sys.argv[1] if len(sys.argv) > 1 else "docs/_build/html"))
+def check_site(site: Path) -> int:
+    """Print what a built site loads from outside and which gallery pages show no figure;
+    the exit status: 1 if either is found, else 0 (``.ci/run`` runs it after the build)."""
+    site = Path(site)
+    if not (site / "index.html").is_file():
+        print(f"{site}: no built site (index.html) here")
+        return 1
+    found = external_resources(site)
     for line in found:
-        print(line)
-    print(f"{len(found)} resources loaded from outside the build")
-    sys.exit(1 if found else 0)
+        print(f"loaded from outside the build: {line}")
+    bare = examples_without_figure(site)
+    for name in bare:
+        print(f"gallery example without a figure: auto_examples/{name}")
+    pages = len(list(site.rglob("*.html")))
+    print(
+        f"{site}: {pages} pages, {len(found)} resources loaded from outside the build, "
+        f"{len(bare)} gallery examples without a figure"
+    )
+    return 1 if found or bare else 0
+
+
+if __name__ == "__main__":  # python docs/_ext/cpfw_sphinx.py docs/_build/html
+    sys.exit(check_site(Path(sys.argv[1] if len(sys.argv) > 1 else "docs/_build/html")))
