@@ -9,8 +9,8 @@ o_a(r), o_b(r) the objective of run r in trials a and b, the difference of their
 over the n runs both finished. The paired SE is smaller than either trial's own SE when the runs'
 objectives move together (a hard data set is hard for every parameter value), which is what
 common random numbers buy. The best trial is *distinguishable* from another when
-|D| >= Z_DISTINGUISHABLE x SE(D) (2: about a 5 % two-sided test for a normal D; with few runs
-the t distribution's tails are heavier, so say it as the evidence it is, not a proof).
+``abs(D) >= Z_DISTINGUISHABLE * SE(D)`` (2: about a 5 % two-sided test for a normal D; with few
+runs the t distribution's tails are heavier, so say it as the evidence it is, not a proof).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import numpy as np
 
 __all__ = ["Z_DISTINGUISHABLE", "PairedDifference", "paired_difference"]
 
-#: |D| / SE(D) from which the best trial counts as distinguishable from another.
+#: ``abs(D) / SE(D)`` from which the best trial counts as distinguishable from another.
 Z_DISTINGUISHABLE = 2.0
 
 
@@ -41,7 +41,7 @@ class PairedDifference:
 
     @property
     def distinguishable(self) -> bool:
-        """|D| >= :data:`Z_DISTINGUISHABLE` SE(D), or a nonzero D with no spread at all."""
+        """``abs(D) >= Z_DISTINGUISHABLE * SE(D)``, or a nonzero D with no spread at all."""
         if self.n < 2 or not math.isfinite(self.mean):
             return False
         if self.se == 0.0:

@@ -241,7 +241,7 @@ def plugin_table_lines(kind: str) -> list[str]:
             out += ["   (no parameters)", ""]
             continue
         for d in docs:
-            line = d.line.replace("*", r"\*").replace("`", "'")
+            line = d.line.replace("*", r"\*").replace("`", "'").replace("|", r"\|")
             out.append(f"   - ``{d.name}`` = ``{d.default}``: {line}".rstrip(": "))
         out.append("")
     return out

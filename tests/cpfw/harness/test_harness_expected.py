@@ -299,3 +299,32 @@ def test_table_from_the_finished_runs_of_a_directory_read_only(reduced, tmp_path
     ]
     with pytest.raises(cpfw.ParameterError, match="runs"):
         update_spec_file(copy, spec, ds, runs=1)
+
+
+def test_the_quick_check_sees_a_weak_barrier_on_every_cpf_row(tmp_path):
+    # The shipped quick table (CI's `reproduce --quick --check`) must see a CPF regression: the
+    # barrier at mu = 1 instead of 50, on the same data and the same filter streams (label CPF),
+    # drifts on every d_x row; the unperturbed rows pass in CI's own run of the check.
+    text = spec_path("erdogan2026_fig1_quick").read_text(encoding="utf-8")
+    keep = []
+    skip = False
+    for line in text.splitlines():
+        if line.startswith("[filters.PF]") or line.startswith("[filters.APF]"):
+            skip = True
+        elif line.startswith("["):
+            skip = False
+        if skip or line.startswith(("nmse.PF", "nmse.APF", "tol.PF", "tol.APF")):
+            continue
+        keep.append(line)
+    perturbed = "\n".join(keep).replace("mu = 50.0", "mu = 1.0")
+    assert "mu = 1.0" in perturbed and "[filters.PF]" not in perturbed
+    spec = spec_of(tmp_path, perturbed)
+    assert list(spec.filters) == ["CPF"]
+    res = cpfw.compare(spec, executor="serial", quiet=True)
+    rows = check(spec, res)
+    assert len(rows) == 4 and all(r.label == "CPF" for r in rows)
+    assert all(not r.ok for r in rows), rows
+    # the table: every CPF tolerance is below 0.7 of its NMSE (the 4-run table's were 0.56-0.97,
+    # about the value itself); mu = 1 lands more than 4 tolerances above every row
+    assert all(r.tol < 0.7 * r.expected for r in rows), rows
+    assert all(r.measured > r.expected + 4 * r.tol for r in rows), rows
