@@ -97,7 +97,7 @@ def local_structure(model: Model) -> tuple[tuple[str, int], np.ndarray]:
     """The model's geometry and the grid position of each observation, (d_y,) floats.
 
     The positions are ``model.obs_positions`` when the model declares them; else, for a linear
-    observation y = H x, the column of each row's largest |H_kj| when every nonzero of the row
+    observation y = H x, the column of each row's largest ``|H_kj|`` when every nonzero of the row
     lies within d_x / 4 grid points of it (compact support). Any other model is refused: its
     observations are not local, and a local filter would weight them wrongly.
     """
