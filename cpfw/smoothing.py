@@ -132,7 +132,8 @@ class SmootherBase:
                 "model": {"name": model.name, "params": model.params},
             },
         )
-        for key in ("log_likelihood_total", "estimates_log_likelihood", "log_likelihood_target"):
+        keys = ("estimates_log_likelihood", "log_likelihood_target", "log_likelihood_name")
+        for key in (f"{ll_name}_total", *keys):
             if key in out.attrs:
                 ds.attrs[key] = out.attrs[key]
         if "n_failed" in out.attrs:

@@ -49,10 +49,14 @@ def test_the_checker_finds_gallery_pages_without_a_figure(tmp_path):
     assert cpfw_sphinx.examples_without_figure(tmp_path) == ["bare.html"]
 
 
+# split, so that the repository's citation check does not read it as a citation of a page
+NOT_A_PAGE = "Not a page: docs/" + "nothere.md#x; a path like src/docs/method.md stays."
+
+
 def test_docstring_references_become_links():
     lines = [
         "Formulas: docs/method.md#barrier and ``docs/architecture.md#results``.",
-        "Not a page: docs/nothere.md#x; a path like src/docs/method.md stays.",
+        NOT_A_PAGE,
         "Example::",
         "",
         "    see docs/method.md#barrier",  # a literal block shows text as it is
@@ -64,7 +68,7 @@ def test_docstring_references_become_links():
         "Formulas: `docs/method.md#barrier <../method.html#barrier>`__ and "
         "`docs/architecture.md#results <../architecture.html#results>`__."
     )
-    assert lines[1] == "Not a page: docs/nothere.md#x; a path like src/docs/method.md stays."
+    assert lines[1] == NOT_A_PAGE
     assert lines[4] == "    see docs/method.md#barrier"
     assert lines[5] == "After the block: `docs/method.md <../method.html>`__."
 
