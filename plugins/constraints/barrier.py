@@ -46,6 +46,7 @@ from cpfw.protocols import Kernel, Model, PluginSpec, Propagation, Window
 from cpfw.streams import fill_normals, particle_streams
 from cpfw.validation import check_nonnegative, check_positive
 
+from ._stiffness import nudging_rate, tamed_mu
 from .base import ConstraintBase
 from .level import ObservationLevelSet
 from .sets import ConstraintSet, LikelihoodFamily, LikelihoodSet
@@ -133,6 +134,11 @@ class Barrier(ConstraintBase):
         sums (~2e-4 on paths). "auto": mixed when every row has a dominant entry,
         ``max|E| <= 1e-2 min|D|`` (true for that H), and H has at least 45,000 entries (d_x >= 275
         for the paper's d_y = 3 d_x / 5), where mixed is the faster; else double.
+    tame : bool
+        True (default): each window steps with the tamed strength mu (1 - exp(-kappa)) / kappa,
+        kappa = h mu lambda_max(W^{1/2} H_o S H_o^T W^{1/2}), stable for any step h and exact along
+        the stiffest direction (docs/method.md#barrier-step); mu -> mu as h -> 0. False: the
+        explicit Euler step with mu itself, which diverges once kappa > 2.
     """
 
     def __init__(
@@ -148,8 +154,12 @@ class Barrier(ConstraintBase):
         fused: bool = True,
         h_drop: float = 0.0,
         precision: str = "auto",
+        tame: bool = True,
     ):
         self.mu = check_nonnegative("mu", mu)
+        if not isinstance(tame, bool):
+            raise ParameterError("tame", f"must be True or False, got {tame!r}")
+        self.tame = tame
         self.h_drop = check_nonnegative("h_drop", h_drop)
         self.k = check_positive("k", k)
         for name, val in (("as_proposal", as_proposal), ("fused", fused)):
@@ -173,6 +183,7 @@ class Barrier(ConstraintBase):
             fused=fused,
             h_drop=self.h_drop,
             precision=precision,
+            tame=tame,
         )
 
     def constrain(self, kernel: Kernel, model: Model) -> BarrierKernel:
@@ -232,9 +243,27 @@ class BarrierKernel:
         hm = lset.mean_obs(x)
         return hm if y_prev is None else np.where(miss, hm, c)
 
-    def drift(self, cset: ConstraintSet, c_start: np.ndarray | None, t0: float, t1: float):
-        """The extra drift u(x, t) = -mu s s^T zeta_t grad J_t (an ExtraDrift)."""
+    def step_mu(self, cset: ConstraintSet, x: np.ndarray, t0: float, t1: float) -> float:
+        """The barrier strength of the window's steps: mu tamed for the step h of [t0, t1]
+        (``tame``; docs/method.md#barrier-step), else mu."""
         b, m = self.barrier, self.model
+        if not b.tame or b.mu == 0 or t1 <= t0:
+            return b.mu
+        h = (t1 - t0) / m.n_steps(t0, t1)
+        return tamed_mu(b.mu, nudging_rate(cset, m, x, t0), h)
+
+    def drift(
+        self,
+        cset: ConstraintSet,
+        c_start: np.ndarray | None,
+        t0: float,
+        t1: float,
+        mu: float | None = None,
+    ):
+        """The extra drift u(x, t) = -mu s s^T zeta_t grad J_t (an ExtraDrift); ``mu`` defaults
+        to the barrier's."""
+        b, m = self.barrier, self.model
+        mu = b.mu if mu is None else mu
         moving = isinstance(cset, _MOVING) and c_start is not None
         span = t1 - t0
 
@@ -246,7 +275,7 @@ class BarrierKernel:
                 cs = cset
             J, g = cs.level_grad(x)
             z = expit(b.k * (J - cs.bound))
-            return -b.mu * sst_times(m, m.diffusion(x, t), z[:, None] * g)
+            return -mu * sst_times(m, m.diffusion(x, t), z[:, None] * g)
 
         return u
 
@@ -266,8 +295,9 @@ class BarrierKernel:
             self._fused is not None and isinstance(cset, LikelihoodSet) and cset.w_diag is not None
         )
 
-    def _fused_move(self, x, window: Window, rng, cset: LikelihoodSet, c_start, **kw):
-        """The kernel's fused ``propagate_barrier`` over the window, c(t) from c_start to y_n."""
+    def _fused_move(self, x, window: Window, rng, cset: LikelihoodSet, c_start, mu, **kw):
+        """The kernel's fused ``propagate_barrier`` over the window, c(t) from c_start to y_n,
+        with strength ``mu`` (:meth:`step_mu`)."""
         b = self.barrier
         return self._fused(
             x,
@@ -278,7 +308,7 @@ class BarrierKernel:
             w=cset.w_diag,
             c_start=c_start,
             c_end=cset.centre,
-            mu=b.mu,
+            mu=mu,
             k=b.k,
             p=cset.bound,
             precision=b.precision,
@@ -299,9 +329,10 @@ class BarrierKernel:
         if moving and c_start is None:
             c_start = self.start_centre(cset, x, window.y_prev)
         cset = self.drift_set(cset)
+        mu = self.step_mu(cset, x, window.t0, window.t1)
         if moving and self._fusable(cset):
-            return self._fused_move(x, window, rng, cset, c_start)
-        u = self.drift(cset, c_start if moving else None, window.t0, window.t1)
+            return self._fused_move(x, window, rng, cset, c_start, mu)
+        u = self.drift(cset, c_start if moving else None, window.t0, window.t1, mu)
         return self.kernel.propagate(x, window.t0, window.t1, rng, extra_drift=u)
 
 
@@ -329,8 +360,9 @@ class GuidedBarrierKernel(BarrierKernel):
         moving = isinstance(cset, _MOVING) and b.region is None
         c_start = self.start_centre(cset, x, window.y_prev) if moving else None
         cset = self.drift_set(cset)
+        mu = self.step_mu(cset, x, window.t0, window.t1)
         if moving and self._fusable(cset):  # the numba path, same draws
-            return self._fused_move(x, window, rng, cset, c_start, guided=True)
+            return self._fused_move(x, window, rng, cset, c_start, mu, guided=True)
         out, t0, t1, J, dt = start_window(m, x, window.t0, window.t1)
         sq = np.sqrt(dt)
         logw = np.zeros(out.shape[0])
@@ -347,7 +379,7 @@ class GuidedBarrierKernel(BarrierKernel):
             lev, g = cs.level_grad(out)
             zeta = expit(b.k * (lev - cs.bound))
             s = m.diffusion(out, t)
-            v = -b.mu * st_times(m, s, zeta[:, None] * g)  # (N, d_w)
+            v = -mu * st_times(m, s, zeta[:, None] * g)  # (N, d_w)
             fill_normals(states, z)
             logw -= sq * np.einsum("ij,ij->i", v, z) + 0.5 * dt * np.einsum("ij,ij->i", v, v)
             out += dt * (m.drift(out, t) + apply_diffusion(m, s, v)) + sq * apply_diffusion(m, s, z)

@@ -1,0 +1,82 @@
+"""The stiffness of the barrier's nudging term and its exponential taming (docs/method.md#barrier-step).
+
+Outside C_n (zeta = 1) and for a linear Gaussian observation, the barrier drift is linear in x:
+-mu s s^T grad J = mu S H_o^T W (c - H_o x), S = s s^T. One explicit Euler step of length h moves
+the residual r = c - H_o x along each eigenvector of K = W^{1/2} H_o S H_o^T W^{1/2} by the factor
+1 - h mu lambda_j: it diverges once kappa = h mu lambda_max(K) > 2 (the issue's
+FitzHugh-Nagumo case with H = I, diffusion (0.3, 0.1), sigma_y = 0.1, h = 1e-2, mu = 50 has
+kappa = 4.5). The exact flow of that linear term multiplies it by exp(-h mu lambda_j).
+
+The barrier therefore steps with the tamed strength mu_h = mu (1 - exp(-kappa)) / kappa: along the
+stiffest direction one step then gives exactly the exact flow's factor exp(-kappa) (an
+exponential integrator), every other direction j gets 1 - (lambda_j / lambda_max)(1 - exp(-kappa))
+in (0, 1], so the step is stable for any h and any zeta in [0, 1], and mu_h = mu (1 - kappa / 2 +
+O(kappa^2)) -> mu as h -> 0 (first-order consistent: the same SDE in the limit). mu_h is one
+number per window, so the fused kernels and the generic path take it unchanged (the same paths).
+
+:func:`nudging_rate` gives lambda_max(K) for the window's set: exact for a likelihood set of a
+linear H; for a nonlinear mean m(x) with H_o replaced by its Jacobian at the particles' mean (and W
+by the Student-t density's curvature at r = 0, (nu + 1) / (nu s^2)); for a multiplicative noise S
+is evaluated at the particles' mean. A fixed ``region`` has no such rate: 0 (no taming).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .level import ObservationLevelSet
+from .sets import ConstraintSet, LikelihoodSet
+
+__all__ = ["nudging_rate", "tamed_mu"]
+
+
+def _noise_covariance(model, x: np.ndarray, t: float) -> np.ndarray:
+    """S = s s^T (d_x, d_x) at the state ``x`` (d_x,)."""
+    d = model.d_x
+    s = model.diffusion(x[None, :], t)
+    s = np.asarray(s, dtype=float)
+    if s.ndim == 0:
+        return float(s) ** 2 * np.eye(d)
+    if model.noise_type in ("scalar", "diagonal"):
+        v = s.reshape(-1) if s.size == d else np.full(d, s.reshape(-1)[0])
+        return np.diag(v * v)
+    mat = s[0] if s.ndim == 3 else s
+    return mat @ mat.T
+
+
+def nudging_rate(cset: ConstraintSet, model, x: np.ndarray, t: float) -> float:
+    """lambda_max(W^{1/2} J_o S J_o^T W^{1/2}) (1 / time per unit mu) of the window's set at the
+    particles ``x`` (N, d_x); 0 when the set has no linearised nudging (a fixed region)."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        xm = np.nanmean(x, axis=0) if x.shape[0] else np.zeros(model.d_x)
+    if not np.all(np.isfinite(xm)):
+        return 0.0
+    if isinstance(cset, LikelihoodSet):
+        J = cset.H_o
+        W = np.diag(cset.w_diag) if cset.w_diag is not None else cset.W
+    elif isinstance(cset, ObservationLevelSet):
+        J = model.obs_jacobian(xm[None, :])[0][cset.idx]
+        R = np.asarray(model.R, dtype=float)[np.ix_(cset.idx, cset.idx)]
+        if getattr(cset.obs, "noise", "gaussian") == "student_t":
+            nu = float(cset.obs.nu)
+            W = np.diag((nu + 1.0) / (nu * np.diag(R)))
+        else:
+            W = np.linalg.inv(R)
+    else:
+        return 0.0
+    if J.shape[0] == 0:
+        return 0.0
+    S = _noise_covariance(model, xm, t)
+    L = np.linalg.cholesky(0.5 * (W + W.T))
+    A = L.T @ J
+    lam = np.linalg.eigvalsh(A @ S @ A.T)
+    out = float(lam.max()) if lam.size else 0.0
+    return out if np.isfinite(out) and out > 0 else 0.0
+
+
+def tamed_mu(mu: float, rate: float, h: float) -> float:
+    """mu (1 - exp(-kappa)) / kappa with kappa = h mu ``rate`` (mu itself when kappa = 0)."""
+    kappa = h * mu * rate
+    if kappa <= 1e-12:
+        return float(mu)
+    return float(mu * -np.expm1(-kappa) / kappa)
