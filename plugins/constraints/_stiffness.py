@@ -1,4 +1,4 @@
-"""The stiffness of the barrier's nudging term and its exponential taming (docs/method.md#barrier-step).
+"""The stiffness of the barrier's nudging term and its taming (docs/method.md#barrier-step).
 
 Outside C_n (zeta = 1) and for a linear Gaussian observation, the barrier drift is linear in x:
 -mu s s^T grad J = mu S H_o^T W (c - H_o x), S = s s^T. One explicit Euler step of length h moves
@@ -7,12 +7,13 @@ the residual r = c - H_o x along each eigenvector of K = W^{1/2} H_o S H_o^T W^{
 FitzHugh-Nagumo case with H = I, diffusion (0.3, 0.1), sigma_y = 0.1, h = 1e-2, mu = 50 has
 kappa = 4.5). The exact flow of that linear term multiplies it by exp(-h mu lambda_j).
 
-The barrier therefore steps with the tamed strength mu_h = mu (1 - exp(-kappa)) / kappa: along the
-stiffest direction one step then gives exactly the exact flow's factor exp(-kappa) (an
-exponential integrator), every other direction j gets 1 - (lambda_j / lambda_max)(1 - exp(-kappa))
-in (0, 1], so the step is stable for any h and any zeta in [0, 1], and mu_h = mu (1 - kappa / 2 +
-O(kappa^2)) -> mu as h -> 0 (first-order consistent: the same SDE in the limit). mu_h is one
-number per window, so the fused kernels and the generic path take it unchanged (the same paths).
+The barrier therefore steps with the clipped strength mu_h = mu min(1, 1 / kappa): where the
+explicit step is monotone (kappa <= 1) nothing changes (mu_h = mu, the same numbers as the plain
+Euler step); beyond, h mu_h lambda_max = 1, so one step takes the stiffest residual to 0 (the
+exact flow: exp(-kappa) < 0.37) and every other direction j by the factor
+1 - zeta lambda_j / lambda_max in [0, 1]. The step is therefore stable for any h and any zeta in
+[0, 1], and mu_h = mu once h <= 1 / (mu lambda_max): the same SDE in the limit. mu_h is one number
+per window, so the fused kernels and the generic path take it unchanged (the same paths).
 
 :func:`nudging_rate` gives lambda_max(K) for the window's set: exact for a likelihood set of a
 linear H; for a nonlinear mean m(x) with H_o replaced by its Jacobian at the particles' mean (and W
@@ -75,8 +76,6 @@ def nudging_rate(cset: ConstraintSet, model, x: np.ndarray, t: float) -> float:
 
 
 def tamed_mu(mu: float, rate: float, h: float) -> float:
-    """mu (1 - exp(-kappa)) / kappa with kappa = h mu ``rate`` (mu itself when kappa = 0)."""
+    """mu min(1, 1 / kappa) with kappa = h mu ``rate``: mu while the explicit step is monotone."""
     kappa = h * mu * rate
-    if kappa <= 1e-12:
-        return float(mu)
-    return float(mu * -np.expm1(-kappa) / kappa)
+    return float(mu) if kappa <= 1.0 else float(mu / kappa)

@@ -136,10 +136,11 @@ class Barrier(ConstraintBase):
         ``max|E| <= 1e-2 min|D|`` (true for that H), and H has at least 45,000 entries (d_x >= 275
         for the paper's d_y = 3 d_x / 5), where mixed is the faster; else double.
     tame : bool
-        True (default): each window steps with the tamed strength mu (1 - exp(-kappa)) / kappa,
-        kappa = h mu lambda_max(W^{1/2} H_o S H_o^T W^{1/2}), stable for any step h and exact along
-        the stiffest direction (docs/method.md#barrier-step); mu -> mu as h -> 0. False: the
-        explicit Euler step with mu itself, which diverges once kappa > 2.
+        True (default): each window steps with mu_h = mu min(1, 1 / kappa),
+        kappa = h mu lambda_max(W^{1/2} H_o S H_o^T W^{1/2}): mu itself while the explicit Euler
+        step of the nudging is monotone (kappa <= 1, e.g. the paper's 0.05), a step that is stable
+        for any h beyond (docs/method.md#barrier-step). False: mu at every h (the explicit step
+        diverges once kappa > 2).
     """
 
     def __init__(

@@ -1,5 +1,5 @@
-"""The barrier at the user's step size (issue 21, item 3; docs/method.md#barrier-step): the tamed
-strength mu (1 - exp(-kappa)) / kappa keeps the CPF finite and tracking for any h, on two models,
+"""The barrier at the user's step size (issue 21, item 3; docs/method.md#barrier-step): the
+clipped strength mu min(1, 1 / kappa) keeps the CPF finite and tracking for any h, on two models,
 where the explicit step (tame=False) diverges."""
 
 import numpy as np
@@ -50,18 +50,17 @@ def linear(h):
     )
 
 
-def test_the_rate_and_the_step_are_exact_along_the_stiffest_direction():
+def test_the_rate_and_the_clipped_strength():
     model = fhn(1e-2)
     cset = LikelihoodFamily(model.H, model.R).at(np.array([0.5, 0.2]))
-    # W^{1/2} H S H^T W^{1/2} = diag(0.3^2, 0.1^2) / 0.1^2: lambda_max = 9
+    # W^{1/2} H S H^T W^{1/2} = diag(0.3^2, 0.1^2) / 0.1^2: lambda_max = 9 (kappa = 4.5 at 1e-2)
     assert nudging_rate(cset, model, np.zeros((3, 2)), 0.0) == pytest.approx(9.0, rel=1e-12)
-    for h in (1e-4, 1e-2, 1e-1, 1.0):
-        kappa = h * 50.0 * 9.0
+    for h in (1e-2, 1e-1, 1.0):
         mu_h = tamed_mu(50.0, 9.0, h)
-        # one step shrinks the stiffest residual by exp(-kappa), as the exact flow does
-        assert h * mu_h * 9.0 == pytest.approx(-np.expm1(-kappa), rel=1e-12)
-        assert 0.0 < h * mu_h * 9.0 <= 1.0  # every direction: a factor in [0, 1), stable
-    assert tamed_mu(50.0, 9.0, 1e-6) == pytest.approx(50.0 * (1 - 4.5e-4 / 2), rel=1e-7)
+        # the stiffest direction's step factor 1 - h mu_h lambda_max is 0 (stable, monotone)
+        assert h * mu_h * 9.0 == pytest.approx(1.0, rel=1e-12)
+    # where the explicit step is monotone (kappa <= 1) mu is unchanged: the same numbers
+    assert tamed_mu(50.0, 9.0, 1.0 / 450.0) == 50.0 and tamed_mu(50.0, 9.0, 1e-3) == 50.0
     assert tamed_mu(50.0, 0.0, 1.0) == 50.0  # no rate (a fixed region): no taming
 
 
