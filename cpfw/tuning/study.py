@@ -421,7 +421,7 @@ def results_dataset(study, tspec: TuneSpec, storage: str) -> xr.Dataset:
 
 
 def _add_paired_differences(ds: xr.Dataset, trials: list, best) -> None:
-    """``diff_vs_best`` and ``diff_vs_best_se`` per trial (docs/tuning.md#noise), and the
+    """``diff_vs_best`` and ``diff_vs_best_se`` per trial (docs/tuning.md#tuning-noise), and the
     baseline trial's number as the attribute ``baseline_trial`` (-1 if none completed)."""
     from .noise import paired_difference
 
@@ -455,7 +455,7 @@ def _add_paired_differences(ds: xr.Dataset, trials: list, best) -> None:
 
 def noise_lines(ds: xr.Dataset, best_number: int, objective: str) -> list[str]:
     """What the best trial's lead is worth: against the baseline trial and the runner-up, the
-    paired difference with its SE and whether it is distinguishable (docs/tuning.md#noise)."""
+    paired difference with its SE and whether it is distinguishable (docs/tuning.md#tuning-noise)."""
     from .noise import paired_difference
 
     trial = ds["trial"].values
