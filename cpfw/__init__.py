@@ -72,6 +72,7 @@ __all__ = [
     "compare",
     "hookimpl",
     "hookspec",
+    "infer",
     "load",
     "load_estimates",
     "make_constraint",
@@ -122,4 +123,8 @@ def __getattr__(name: str) -> Any:
         from . import tuning
 
         return tuning.tune
+    if name == "infer":
+        from . import inference
+
+        return inference.infer
     raise AttributeError(f"module 'cpfw' has no attribute {name!r}")

@@ -257,7 +257,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     warnings.showwarning = _show_warning
     try:
         try:
-            from . import harness, tuning  # noqa: F401  (register their commands when present)
+            from . import harness, inference, tuning  # noqa: F401  (register their commands)
         except ImportError:
             pass
         parser = build_parser()

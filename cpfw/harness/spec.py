@@ -48,6 +48,8 @@ TOML layout::
     tol.cpf = [0.0052, 0.0051, 0.0066]
     [tune]                              # optional: what ``cpfw tune`` tunes (cpfw.tuning)
     filter = "CPF"
+    [infer]                             # optional: what ``cpfw infer`` infers (cpfw.inference)
+    filter = "PF"
 
 Errors (unknown keys, wrong types, empty sweeps, conflicting sweeps) are :class:`SpecError`, a
 :class:`cpfw.errors.ParameterError` whose parameter is the dotted key (``filters.CPF.N``) and
@@ -85,6 +87,7 @@ TOP_KEYS = (
     "plot",
     "expected",
     "tune",
+    "infer",
 )
 OUTPUT_KEYS = ("keep", "particle_times")
 PLOT_KEYS = ("nmse_vs", "rmse_at", "kde")
@@ -197,6 +200,8 @@ class Spec:
         The scores a run must give (:mod:`cpfw.harness.expected`); does not enter the spec hash.
     tune : dict
         What ``cpfw tune`` tunes (checked by :mod:`cpfw.tuning.study`); not in the spec hash.
+    infer : dict
+        What ``cpfw infer`` infers (checked by :mod:`cpfw.inference.spec`); not in the spec hash.
     """
 
     model: dict
@@ -209,6 +214,7 @@ class Spec:
     plot: dict = field(default_factory=dict)
     expected: dict = field(default_factory=dict)
     tune: dict = field(default_factory=dict)
+    infer: dict = field(default_factory=dict)
     source: str | None = field(default=None, repr=False, compare=False)
     _locator: _Locator | None = field(default=None, repr=False, compare=False)
 
@@ -375,6 +381,7 @@ class Spec:
                         ("plot", "kde", key), f"unknown key; accepted: {', '.join(KDE_KEYS)}"
                     )
         self.tune = self._table(("tune",), self.tune)
+        self.infer = self._table(("infer",), self.infer)
         self._sweeps = self._collect_sweeps()
         if "nmse_vs" in self.plot and self.plot["nmse_vs"] not in self.dims:
             raise self._err(
@@ -567,6 +574,8 @@ class Spec:
         }
         if self.tune:
             d["tune"] = copy.deepcopy(self.tune)
+        if self.infer:
+            d["infer"] = copy.deepcopy(self.infer)
         return to_jsonable(d)
 
     def to_json(self) -> str:
@@ -574,11 +583,12 @@ class Spec:
         return json.dumps(self.to_dict())
 
     def numbers_dict(self) -> dict:
-        """The parts that decide the numbers (no title, no plot or tune table)."""
+        """The parts that decide the numbers (no title, no plot, tune or infer table)."""
         d = self.to_dict()
         d.pop("title")
         d.pop("plot")
         d.pop("tune", None)
+        d.pop("infer", None)
         return d
 
     @property

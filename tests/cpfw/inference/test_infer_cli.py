@@ -1,0 +1,61 @@
+"""cpfw infer from the command line: the outputs under --out, and chains in worker processes
+giving the draws of serial chains."""
+
+import textwrap
+
+import numpy as np
+
+import cpfw
+from cpfw.cli import main
+from cpfw.inference.output import arviz
+
+SPEC = """
+seed = 4
+[model]
+name = "ornstein_uhlenbeck"
+d_x = 1
+theta = 1.0
+sigma = 0.8
+n_obs = 15
+dt_obs = 0.25
+[filters.PF]
+filter = "bootstrap"
+N = 30
+[infer]
+estimator = "filter"
+chains = 2
+draws = 30
+adapt = 10
+checkpoint_every = 20
+[infer.params]
+sigma = { dist = "uniform", loc = 0.1, scale = 3.0, rw_sd = 0.2 }
+theta = { dist = "gamma", a = 2.0, scale = 1.0 }
+"""
+
+
+def test_cpfw_infer_writes_the_inference_data_summary_and_figures(tmp_path, capsys):
+    path = tmp_path / "spec.toml"
+    path.write_text(textwrap.dedent(SPEC))
+    out = tmp_path / "out"
+    assert main(["infer", str(path), "--out", str(out), "--executor", "serial"]) == 0
+    printed = capsys.readouterr().out
+    assert "r_hat" in printed and "ess_bulk" in printed and "sigma" in printed
+    for name in ("posterior.nc", "summary.csv", "trace.png", "pair.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert sorted(p.name for p in (out / "chains").iterdir()) == ["chain_0.npz", "chain_1.npz"]
+    idata = arviz().from_netcdf(str(out / "posterior.nc"))
+    assert idata.posterior.sizes == {"chain": 2, "draw": 30}
+    assert idata.posterior.attrs["estimator"] == "filter"
+    # a rerun resumes the finished chains: the same draws, nothing recomputed
+    again = cpfw.infer(path, out, executor="serial", plots=False)
+    np.testing.assert_array_equal(again.posterior["sigma"], idata.posterior["sigma"])
+
+
+def test_chains_in_worker_processes_equal_serial_chains(tmp_path):
+    path = tmp_path / "spec.toml"
+    path.write_text(textwrap.dedent(SPEC).replace("draws = 30", "draws = 8"))
+    serial = cpfw.infer(path, executor="serial")
+    par = cpfw.infer(path, executor="processes", workers=2)
+    for p in ("sigma", "theta"):
+        np.testing.assert_array_equal(serial.posterior[p], par.posterior[p])
+    assert not np.array_equal(serial.posterior["sigma"][0], serial.posterior["sigma"][1])
