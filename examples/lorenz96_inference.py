@@ -10,10 +10,10 @@ from data simulated at F = 8, sigma_x = 0.2 (docs/inference.md#lorenz96-example)
 
     python examples/lorenz96_inference.py [--fast] [--out DIR] [--workers 2]
 
-The likelihood is the bootstrap PF's (N = 1000): at d_x = 40 its estimate degenerates over long
+The likelihood is the bootstrap PF's (N = 500): at d_x = 40 its estimate degenerates over long
 records (the weights' variance grows with the dimension), so the record is short: 10
 observations 0.1 apart, the initial state known to sd 0.05. Its log-likelihood sd at the truth
-is about 3 at N = 1000 (docs/inference.md#lorenz96-example). Priors: F ~ U(4, 12),
+is 2 to 3 at N = 500 (docs/inference.md#lorenz96-example). Priors: F ~ U(4, 12),
 sigma_x ~ U(0.02, 1). Outputs in DIR: pmmh/ (posterior.nc, summary.csv, trace.png, pair.png),
 if2/ (if2.nc, if2.png) and lorenz96_inference.png (posterior draws with the truth and the IF2
 estimates). ``--fast`` (or ``CPFW_EXAMPLES_FAST=1``) is the tests' small setting.
@@ -29,7 +29,6 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import numpy as np  # noqa: E402
 
 import cpfw  # noqa: E402
 
@@ -39,18 +38,18 @@ TRUTH = {"F": 8.0, "sigma_x": 0.2}
 def make_spec(fast: bool, method: str) -> dict:
     """The spec: Lorenz-96 at d_x = 40, fully observed, and the [infer] table of ``method``."""
     x0 = cpfw.make_model("lorenz96", d_x=40, rng=0).x0  # a state on the attractor (spun up)
-    n_obs, N = (5, 200) if fast else (10, 1000)
+    n_obs, N = (5, 200) if fast else (10, 500)
     params = {
         "F": {"dist": "uniform", "loc": 4.0, "scale": 8.0, "rw_sd": 0.1},
         "sigma_x": {"dist": "uniform", "loc": 0.02, "scale": 0.98, "rw_sd": 0.05},
     }
     if method == "pmmh":
         infer = {"method": "pmmh", "estimator": "filter", "chains": 2, "params": params,
-                 "draws": 20 if fast else 800, "adapt": 10 if fast else 200,
+                 "draws": 20 if fast else 400, "adapt": 10 if fast else 100,
                  "checkpoint_every": 10 if fast else 50}  # fmt: skip
     else:
         infer = {"method": "if2", "chains": 2, "params": params,
-                 "if2": {"iterations": 5 if fast else 30, "particles": N, "cooling": 0.9}}  # fmt: skip
+                 "if2": {"iterations": 5 if fast else 20, "particles": N, "cooling": 0.9}}  # fmt: skip
     return {
         "seed": 7,
         "model": {"name": "lorenz96", "d_x": 40, "d_y": 40, **TRUTH, "sigma_y": 1.0,
@@ -101,7 +100,9 @@ def main(argv=None) -> dict:
     out = Path(args.out)
     t, w = time.process_time(), time.time()
     executor = "serial" if fast else "processes"
-    idata = cpfw.infer(make_spec(fast, "pmmh"), out / "pmmh", executor=executor, workers=args.workers)
+    idata = cpfw.infer(
+        make_spec(fast, "pmmh"), out / "pmmh", executor=executor, workers=args.workers
+    )
     runs = cpfw.infer(make_spec(fast, "if2"), out / "if2", executor=executor, workers=args.workers)
     png = figure(idata, runs, out / "lorenz96_inference.png")
     from cpfw.inference.output import summary
@@ -111,7 +112,9 @@ def main(argv=None) -> dict:
     est = {p: [ds.attrs[f"estimate_{p}"] for ds in runs] for p in TRUTH}
     for p, v in est.items():
         print(f"IF2 {p}: {', '.join(f'{e:.3f}' for e in v)} (truth {TRUTH[p]})")
-    print(f"CPU {time.process_time() - t:.1f} s in this process, wall {time.time() - w:.1f} s; {png}")
+    print(
+        f"CPU {time.process_time() - t:.1f} s in this process, wall {time.time() - w:.1f} s; {png}"
+    )
     return {"summary": table, "if2": est, "idata": idata, "figure": png}
 
 

@@ -43,9 +43,11 @@ class Problem:
         self.model_name, self.base_params = spec.model_params(())
         self._model_ss = data_streams(spec.seed, (), 0)[0]
         factory_defaults = _defaults(self.model_name)
-        #: the true values of the inferred parameters (the spec's, else the factory default)
+        #: the true values of the inferred parameters (the spec's, else the factory default);
+        #: NaN for observations from a file (a [data] table), which have no truth
         self.truth = {
-            p: self.base_params.get(p, factory_defaults.get(p, math.nan)) for p in ispec.names
+            p: math.nan if spec.data else self.base_params.get(p, factory_defaults.get(p, math.nan))
+            for p in ispec.names
         }
 
     def model(self, theta: dict[str, float]):
@@ -89,6 +91,10 @@ class FilterEstimator:
         self.name, self.kwargs = cfg["filter"], ispec.filter_kwargs()
         self.constraint = cfg.get("constraint")
         self.constraint_params = cfg.get("constraint_params", {})
+        from ..registry import accepted_parameters, get_registry
+
+        accepted = accepted_parameters(get_registry().get("filters", self.name).factory)
+        self._takes_threads = accepted is None or "threads" in accepted
         f = self._make(problem.model(theta0), 0)
         if not bool(getattr(f, "estimates_log_likelihood", False)):
             what = f"filter {self.name!r}" + (
@@ -110,7 +116,8 @@ class FilterEstimator:
         kw = dict(self.kwargs)
         if self.constraint is not None:
             kw["constraint"] = cpfw.make_constraint(self.constraint, **self.constraint_params)
-        kw.setdefault("threads", 1)
+        if self._takes_threads:
+            kw.setdefault("threads", 1)  # one thread per chain: chains run in parallel
         return cpfw.make_filter(self.name, model, rng=np.random.default_rng(seed), **kw)
 
     def initial_aux(self, rng: np.random.Generator) -> np.ndarray:

@@ -82,6 +82,7 @@ def plot_chains(idata, out: str | Path) -> list[Path]:
     out = Path(out)
     names = list(idata.posterior.data_vars)
     truth = {p: idata.posterior.attrs.get(f"truth_{p}") for p in names}
+    truth = {p: v if v is not None and np.isfinite(v) else None for p, v in truth.items()}
     lines = [(p, {}, [truth[p]]) for p in names if truth[p] is not None]
     paths = []
     with warnings.catch_warnings():

@@ -10,8 +10,8 @@ from kalman_reference import kalman_reference
 
 import cpfw
 from cpfw.harness.spec import Spec
-from cpfw.inference.correlated import crank_nicolson
-from cpfw.inference.likelihood import CorrelatedEstimator, Problem
+from cpfw.inference.correlated import CorrelatedPF, crank_nicolson
+from cpfw.inference.likelihood import CorrelatedEstimator, FilterEstimator, Problem
 from cpfw.inference.output import arviz, summary
 from cpfw.inference.pmmh import run_chain
 from cpfw.inference.spec import InferSpec
@@ -71,6 +71,21 @@ def test_correlated_pmmh_matches_the_exact_posterior():
     assert idata.posterior.sizes == {"chain": 2, "draw": 600}
     assert idata.warmup_posterior.sizes == {"chain": 2, "draw": 150}
     assert set(idata.sample_stats.data_vars) == {"log_likelihood_estimate", "lp", "accepted"}
+
+
+def test_the_numba_loop_is_the_numpy_filter():
+    """The exact-linear, fully observed fast path gives the numpy path's estimate (to rounding)."""
+    problem = Problem(InferSpec.from_spec(Spec.from_dict(ou_spec())))
+    model = problem.model({"sigma": 0.7})
+    fast, slow = (
+        CorrelatedPF(model, problem.ys, 40),
+        CorrelatedPF(model, problem.ys, 40, fast=False),
+    )
+    assert fast._fast is not None and slow._fast is None
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        u = rng.standard_normal(fast.size)
+        assert abs(fast.log_likelihood(u) - slow.log_likelihood(u)) < 1e-9
 
 
 def test_rho_zero_is_the_standard_pmmh():
@@ -164,3 +179,17 @@ def test_bad_infer_tables_are_refused_before_any_work():
         with pytest.raises(cpfw.ParameterError) as err:
             cpfw.infer(ou_spec(**change), executor="serial")
         assert err.value.parameter == key, (change, err.value)
+
+
+def test_the_kalman_filter_gives_pmmh_the_exact_likelihood():
+    spec = ou_spec(estimator="filter", filter="KF")
+    del spec["infer"]["rho"]
+    spec["filters"] = {"KF": {"filter": "kalman"}}
+    problem = Problem(InferSpec.from_spec(Spec.from_dict(spec)))
+    est = FilterEstimator(problem, {"sigma": 0.8})
+    for s in (0.5, 0.8, 1.4):
+        exact = kalman_reference(problem.model({"sigma": s}), problem.ys).loglik.sum()
+        assert (
+            abs(est.log_likelihood({"sigma": s}, est.initial_aux(np.random.default_rng(0))) - exact)
+            < 1e-9
+        )
