@@ -136,6 +136,9 @@ class ParticleFilter(FilterBase):
     """
 
     name = "bootstrap"
+    #: whether :meth:`keep_history` records a global genealogy (False for a subclass that
+    #: resamples per component, the local PF, which has none)
+    keeps_genealogy = True
 
     def __init__(
         self,
@@ -258,14 +261,16 @@ class ParticleFilter(FilterBase):
         return weighted_cov(*self._post_src[:2])
 
     # -- moves -----------------------------------------------------------------------------------
-    def _move(self, x: np.ndarray, z_next: np.ndarray | None) -> None:
+    def _move(
+        self, x: np.ndarray, z_next: np.ndarray | None, weights: np.ndarray | None = None
+    ) -> None:
         """Move ``x`` (N, d_x) from t_n to t_{n+1} through K (or K^ with a constraint).
 
         Sets ``particles``, ``_proposal_logw`` (a Propagation's log-weight, or None),
         ``diagnostics``, and the particles that are not finite after the move: ``_nonfinite``
         ((N,) bool, or None when every particle is finite) and ``n_nonfinite`` (how many).
         """
-        out = self._window_move(x, z_next)
+        out = self._window_move(x, z_next, weights)
         self.particles = out.x
         self._proposal_logw = out.log_weight
         self.diagnostics = dict(out.diagnostics)
@@ -297,7 +302,7 @@ class ParticleFilter(FilterBase):
 
     def _propagate(self, z_next: np.ndarray | None) -> None:
         """Move the current particles to t_{n+1}."""
-        self._move(self.particles, z_next)
+        self._move(self.particles, z_next, self._w)
 
     def predict(self, z_next: np.ndarray | None = None) -> None:
         """Propagate to t_{n+1}; a constrained kernel reads ``z_next`` (y_{n+1}, None: none)."""
@@ -430,6 +435,10 @@ class ParticleFilter(FilterBase):
         """Record, from now on, every step's particles, log-weights and ancestors (the
         genealogy) for the particle smoothers (docs/method.md#smoothers); call before the first
         step. Costs M N (d_x + 2) numbers."""
+        if not self.keeps_genealogy:
+            raise ParameterError(
+                "filter", f"{self.name!r} resamples per component: it has no global genealogy"
+            )
         if self.n != 0:
             raise RuntimeError("keep_history() must be called before the first step")
         self._history = {"particles": [], "log_weights": [], "ancestors": []}
