@@ -10,8 +10,11 @@ kept)`` (docs/architecture.md#storage).
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
+import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -82,6 +85,25 @@ def ensure_dir(path: str | Path, note: str = "") -> Path:
     return path
 
 
+@contextlib.contextmanager
+def _local_write_lock() -> Iterator[None]:
+    """Let xarray lock a netCDF write with a lock of this process, not of a dask scheduler.
+
+    xarray takes its write lock from the active dask scheduler: with a ``distributed.Client``
+    active (``cpfw run --executor dask``, in its workers too) that is a lock held on the scheduler,
+    many round trips a file (139-174 ms for a 15 KB cell file against 10.7 ms without a Client,
+    issue 23). A temporary file of this process is written by this process alone, so the local
+    (threaded) scheduler's lock is enough; dask's configuration is untouched when dask is not
+    imported (then no Client exists).
+    """
+    dask = sys.modules.get("dask")
+    if dask is None or not hasattr(dask, "config"):
+        yield
+        return
+    with dask.config.set(scheduler="synchronous"):
+        yield
+
+
 def write_atomic(path: str | Path, payload: bytes | Any, note: str = "") -> None:
     """Write ``payload`` (bytes, or an ``xarray.Dataset`` as netCDF4) to ``path`` atomically.
 
@@ -95,7 +117,8 @@ def write_atomic(path: str | Path, payload: bytes | Any, note: str = "") -> None
         if isinstance(payload, bytes | bytearray):
             tmp.write_bytes(payload)
         else:
-            payload.to_netcdf(tmp, engine="netcdf4")
+            with _local_write_lock():
+                payload.to_netcdf(tmp, engine="netcdf4")
         os.replace(tmp, path)
     except OSError as exc:
         raise storage_error(exc, path, note) from exc

@@ -26,7 +26,7 @@ import xarray as xr
 from .._fileio import ensure_dir
 from ..errors import ParameterError, StorageWarning
 from ..threads import check_threads
-from .cells import CellKey, cell_cost, ensure_plugins, make_data, make_filter_for
+from .cells import CellKey, cell_cost, ensure_plugins, make_data, make_filter_for, written
 from .executors import EXECUTORS, run_cells
 from .lock import DirLock
 from .progress import Progress
@@ -245,8 +245,9 @@ def compare(
                 scheduler_timeout=scheduler_timeout,
                 max_workers=max_workers,
                 threads=threads,
+                out=outdir,
             ):
-                if outdir is not None:
+                if outdir is not None and not written(ds):  # a remote cluster's cell
                     write_atomic(cell_path(outdir, spec, key), ds)
                 cells[key] = ds[[v for v in METRICS if v in ds]]
                 computed += 1

@@ -34,7 +34,15 @@ from ..threads import default_threads
 from .spec import Spec
 from .warmup import warm_up
 
-__all__ = ["CellKey", "run_cell", "data_streams", "filter_stream", "ensure_plugins"]
+__all__ = [
+    "CellKey",
+    "run_cell",
+    "run_cell_stored",
+    "written",
+    "data_streams",
+    "filter_stream",
+    "ensure_plugins",
+]
 
 
 @dataclass(frozen=True, order=True)
@@ -206,6 +214,37 @@ def run_cell(spec_json: str, key: CellKey, threads: int = 1) -> xr.Dataset:
         return _run_cell(spec_json, key)
 
 
+#: Attribute of a Dataset from :func:`run_cell_stored` whose cell file is already written.
+WRITTEN = "cpfw_cell_file_written"
+
+
+def run_cell_stored(
+    spec_json: str, key: CellKey, threads: int = 1, out: str | None = None
+) -> xr.Dataset:
+    """:func:`run_cell`, and with ``out`` (an output directory) the cell's file written here.
+
+    The process that computed the cell writes it (atomically, :func:`cpfw.harness.store.write_atomic`),
+    so the parent of a pool of workers does not write every file while they hold the cores; the
+    Dataset returned is then the cell's metrics alone, marked :func:`written`. A storage fault is
+    raised here as in the parent (a :class:`~cpfw.errors.StorageError`).
+    """
+    ds = run_cell(spec_json, key, threads=threads)
+    if out is None:
+        return ds
+    from .store import METRICS, cell_path, write_atomic
+
+    write_atomic(cell_path(out, _spec(spec_json), key), ds)
+    metrics = ds[[v for v in METRICS if v in ds]]
+    metrics.attrs[WRITTEN] = 1
+    return metrics
+
+
+def written(ds: xr.Dataset) -> bool:
+    """Whether ``ds`` came from :func:`run_cell_stored` with its cell file already written (the
+    mark is removed from ``ds``)."""
+    return bool(ds.attrs.pop(WRITTEN, 0))
+
+
 def _run_cell(spec_json: str, key: CellKey) -> xr.Dataset:
     from ..metrics import nmse, rmse
 
@@ -228,32 +267,40 @@ def _run_cell(spec_json: str, key: CellKey) -> xr.Dataset:
         # else: a third-party filter without the hook gets no calibration scores (NaN), no error
         out = filt.batch_filter(data["y"], **extra)
         runtime = time.perf_counter() - t0 - collector.seconds
-        ds = xr.Dataset(coords={"time": times})
-        ds["nmse"] = nmse(out["mean"], data["truth"])
-        ds["rmse"] = ("time", rmse(out["mean"], data["truth"]))
+        # plain arrays first, one Dataset at the end: each Dataset.__setitem__ aligns and
+        # merges, which cost a small cell more than its filtering (issue 23)
+        nmse_value = float(nmse(out["mean"], data["truth"]))
         ess = out["ess"].values if "ess" in out else np.full(times.size, np.nan)
-        ds["ess"] = ("time", np.asarray(ess, dtype=float))
-        ds["runtime"] = runtime
-        ds["n_collapsed"] = int(out["failed"].sum()) if "failed" in out else 0
-        reason = _nonfinite_reason(out, float(ds["nmse"]))
-        ds["failed"] = np.int8(bool(reason))
-        ds["error"] = reason
-        ds = ds.merge(collector.dataset())  # crps, crps_time, coverage, rank_hist
-        ds["log_likelihood"] = float(out.attrs.get("log_likelihood_total", np.nan))
-        # whether that number estimates log p(y_1:M) of the model (a filter that does not say: no)
-        ds["estimates_log_likelihood"] = np.int8(int(out.attrs.get("estimates_log_likelihood", 0)))
-        ds["compile_time"] = compile_time
+        reason = _nonfinite_reason(out, nmse_value)
+        scores = collector.dataset()  # crps, crps_time, coverage, rank_hist
+        variables: dict[str, Any] = {
+            "nmse": nmse_value,
+            "rmse": ("time", rmse(out["mean"], data["truth"])),
+            "ess": ("time", np.asarray(ess, dtype=float)),
+            "runtime": runtime,
+            "n_collapsed": int(out["failed"].sum()) if "failed" in out else 0,
+            "failed": np.int8(bool(reason)),
+            "error": reason,
+            **{name: (v.dims, v.values) for name, v in scores.data_vars.items()},
+            "log_likelihood": float(out.attrs.get("log_likelihood_total", np.nan)),
+            # whether that number estimates log p(y_1:M) of the model (a filter that does not
+            # say: no)
+            "estimates_log_likelihood": np.int8(int(out.attrs.get("estimates_log_likelihood", 0))),
+            "compile_time": compile_time,
+        }
+        coords: dict[str, Any] = {"time": times, **{c: scores[c].values for c in scores.coords}}
         if keep in ("estimates", "particles"):
-            ds = ds.assign_coords(state=np.arange(model.d_x))
-            ds["mean"] = (("time", "state"), out["mean"].values)
-            ds["var"] = (("time", "state"), out["var"].values)
-            ds["truth"] = (("time", "state"), truth.values)
+            coords["state"] = np.arange(model.d_x)
+            variables["mean"] = (("time", "state"), out["mean"].values)
+            variables["var"] = (("time", "state"), out["var"].values)
+            variables["truth"] = (("time", "state"), truth.values)
         if kp:
-            ds = ds.assign_coords(kept_time=out["kept_time"].values)
-            ds["particles"] = (("kept_time", "particle", "state"), out["particles"].values)
-            ds["log_weights"] = (("kept_time", "particle"), out["log_weights"].values)
+            coords["kept_time"] = out["kept_time"].values
+            variables["particles"] = (("kept_time", "particle", "state"), out["particles"].values)
+            variables["log_weights"] = (("kept_time", "particle"), out["log_weights"].values)
             tk = data["truth"].sel(time=out["kept_time"], method="nearest", tolerance=1e-9)
-            ds["truth_kept"] = (("kept_time", "state"), tk.values)
+            variables["truth_kept"] = (("kept_time", "state"), tk.values)
+        ds = xr.Dataset(variables, coords=coords)
     except Exception:
         ds = xr.Dataset()
         ds["nmse"] = np.nan

@@ -37,7 +37,7 @@ import xarray as xr
 
 from ..errors import ParameterError, StorageError
 from ..threads import check_threads
-from .cells import CellKey, run_cell
+from .cells import CellKey, run_cell_stored
 
 __all__ = [
     "EXECUTORS",
@@ -140,9 +140,9 @@ def thread_limits_here() -> tuple[dict[str, str | None], int]:
     return {k: os.environ.get(k) for k in THREAD_LIMITS}, int(numba.config.NUMBA_NUM_THREADS)
 
 
-def _dask_cell(spec_json: str, key: CellKey, threads: int = 1) -> xr.Dataset:
+def _dask_cell(spec_json: str, key: CellKey, threads: int = 1, out: str | None = None):
     _limit_numba(threads)
-    return run_cell(spec_json, key, threads=threads)
+    return run_cell_stored(spec_json, key, threads, out)
 
 
 def process_pool(max_workers: int, threads: int = 1):
@@ -173,11 +173,18 @@ def run_cells(
     scheduler_timeout: float = 10.0,
     max_workers: int | None = None,
     threads: int = 1,
+    out: str | os.PathLike | None = None,
 ) -> Iterator[tuple[CellKey, xr.Dataset]]:
     """Run ``keys`` and yield ``(key, Dataset)`` in completion order.
 
     ``threads``: numba threads of each cell's filter (docs/performance.md#threads); the numbers do
     not depend on it. A pool handed in keeps the thread count it was made with.
+
+    ``out``: an output directory (made by :func:`cpfw.harness.store.prepare_dir`) where the
+    process that computed a cell writes its file (atomically); the Dataset yielded is then its
+    metrics alone. Cells on a dask cluster given by a Client or an address, whose workers may not
+    see this machine's folders, come back whole with their file unwritten: the caller writes
+    those (``written(ds)`` says which).
     """
     if not keys:
         return
@@ -185,22 +192,26 @@ def run_cells(
     if threads is None:
         raise ParameterError("threads", "must be an int >= 1 in the harness, got None")
     if isinstance(executor, Executor):
-        yield from _run_pool(spec_json, keys, executor)
+        yield from _run_pool(spec_json, keys, executor, None if out is None else os.fspath(out))
         return
+    out = None if out is None else os.fspath(out)
     if executor == "serial":
         for key in keys:
-            yield key, run_cell(spec_json, key, threads=threads)
+            yield key, run_cell_stored(spec_json, key, threads, out)
         return
     if executor == "processes":
         if max_workers is not None and int(max_workers) < 1:
             raise ParameterError("max_workers", f"must be >= 1, got {max_workers}")
         n = min(int(max_workers or _default_workers()), len(keys))
-        yield from _run_processes(spec_json, keys, n, threads)
+        yield from _run_processes(spec_json, keys, n, threads, out)
         return
     if executor == "dask" or _is_client(executor):
+        # a LocalCluster started here shares this machine's folders; another cluster may not
+        local = not _is_client(executor) and not scheduler
         yield from _run_dask(
-            spec_json, keys, executor, scheduler, max_workers, scheduler_timeout, threads
-        )
+            spec_json, keys, executor, scheduler, max_workers, scheduler_timeout, threads,
+            out if local else None,
+        )  # fmt: skip
         return
     if isinstance(executor, str) and "://" in executor:  # a scheduler address given directly
         yield from _run_dask(
@@ -214,24 +225,24 @@ def run_cells(
     )
 
 
-def _run_processes(spec_json, keys, n, threads=1) -> Iterator[tuple[CellKey, xr.Dataset]]:
+def _run_processes(spec_json, keys, n, threads=1, out=None) -> Iterator[tuple[CellKey, xr.Dataset]]:
     from concurrent.futures import as_completed
 
     pool = process_pool(n, threads)
     try:
         with worker_env(threads):  # every worker is spawned during these submits
-            futures = {pool.submit(run_cell, spec_json, k, threads=threads): k for k in keys}
+            futures = {pool.submit(run_cell_stored, spec_json, k, threads, out): k for k in keys}
         for fut in as_completed(futures):
             yield futures[fut], fut.result()
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _run_pool(spec_json, keys, pool) -> Iterator[tuple[CellKey, xr.Dataset]]:
+def _run_pool(spec_json, keys, pool, out=None) -> Iterator[tuple[CellKey, xr.Dataset]]:
     from concurrent.futures import as_completed
 
     with worker_env():  # a pool starts its workers during submits
-        futures = {pool.submit(run_cell, spec_json, k): k for k in keys}
+        futures = {pool.submit(run_cell_stored, spec_json, k, 1, out): k for k in keys}
     try:
         for fut in as_completed(futures):
             yield futures[fut], fut.result()
@@ -277,7 +288,9 @@ def local_cluster(max_workers: int | None, threads: int = 1):
         )
 
 
-def _run_dask(spec_json, keys, executor, scheduler, max_workers, scheduler_timeout=10.0, threads=1):
+def _run_dask(
+    spec_json, keys, executor, scheduler, max_workers, scheduler_timeout=10.0, threads=1, out=None
+):
     try:
         from distributed import Client, as_completed
     except ImportError:  # pragma: no cover - the extra is installed in development
@@ -304,6 +317,7 @@ def _run_dask(spec_json, keys, executor, scheduler, max_workers, scheduler_timeo
                 spec_json,
                 k,
                 threads,
+                out,
                 key=f"cpfw-{tag}-{k.label}-r{k.run}-p{pts}",
                 pure=False,
             )
