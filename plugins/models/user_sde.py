@@ -356,6 +356,17 @@ class UserSDE(SDEModel):
     def diffusion(self, x: np.ndarray, t: float):
         return self._sigma(x, t) if callable(self._sigma) else self._sigma
 
+    def fused_kernel(self, scheme: str, **params):
+        """The fused Euler-Maruyama of a numba-compiled drift with additive scalar or diagonal
+        noise (:class:`UserEulerMaruyama`, docs/performance.md#user-drift); else None."""
+        if scheme != "euler_maruyama" or params or self.noise_type not in ("scalar", "diagonal"):
+            return None
+        if not self.additive:
+            return None
+        from ._user_sde_numba import is_numba_function
+
+        return UserEulerMaruyama(self) if is_numba_function(self._drift) else None
+
     @property
     def has_diffusion_dx(self) -> bool:
         return self._diffusion_dx is not None
@@ -383,6 +394,52 @@ class UserSDE(SDEModel):
         if self.x0 is not None:
             return self.x0.copy()
         return self.sample_prior(1, rng)[0]
+
+
+class UserEulerMaruyama:
+    """Euler-Maruyama with the user's ``@njit`` drift fused in: one numba call per window.
+
+    Row blocks of particles run in parallel (one per thread), each particle drawing from its own
+    stream in the order step, component like the generic ``euler_maruyama`` kernel (the same
+    numbers). With an ``extra_drift`` (a constraint's numpy drift) it runs the generic kernel.
+    """
+
+    name = "euler_maruyama"
+    fused = True
+
+    def __init__(self, model: UserSDE):
+        from ._user_sde_numba import user_em_kernel
+
+        self.model = model
+        self._em = user_em_kernel(model._drift)
+        self._s = np.ascontiguousarray(np.broadcast_to(model._sigma, (model.d_x,)), dtype=float)
+
+    def propagate(
+        self,
+        x: np.ndarray,
+        t0: float,
+        t1: float,
+        rng: np.random.Generator,
+        *,
+        extra_drift=None,
+        noise: bool = True,
+    ) -> np.ndarray:
+        from cpfw.kernels import start_window
+        from cpfw.streams import particle_streams
+        from cpfw.threads import region_threads
+
+        m = self.model
+        if extra_drift is not None:
+            from cpfw_plugins.schemes.euler_maruyama import EulerMaruyama
+
+            return EulerMaruyama(m).propagate(x, t0, t1, rng, extra_drift=extra_drift, noise=noise)
+        out, t0, t1, J, h = start_window(m, x, t0, t1)
+        n = out.shape[0]
+        # the generic kernel seeds the streams even where s = 0; so does this one
+        states = particle_streams(rng, n) if noise else np.zeros((n, 4), dtype=np.uint64)
+        with region_threads(out.size * J) as n_threads:  # one row block per thread
+            self._em(out, J, t0, h, self._s, states, bool(noise), min(n_threads, n))
+        return out
 
 
 @hookimpl

@@ -1,0 +1,104 @@
+"""A user's own drift against the built-in: Lorenz-96 as ``user_sde`` with an ``@njit`` drift.
+
+    python benchmarks/bench_user_drift.py [--d-x 400] [--N 100] [--cycles 5] [--rounds 3]
+
+Three models of the same Lorenz-96 (docs/performance.md#user-drift): the built-in ``lorenz96``
+(its fused kernel), ``user_sde`` with the drift as an ``@numba.njit`` function (fused into the
+Euler-Maruyama window since issue 23), and ``user_sde`` with the same function run by the generic
+numpy kernel (``kernel="euler_maruyama"`` with ``fused=False``: the per-step Python loop, what a
+user drift cost before). Each runs the bootstrap PF (threads=1) in alternating rounds; printed are
+the median wall and CPU (``time.process_time``) ms per cycle and the ratios to the built-in.
+Target (issue 23): the fused user drift within 1.2x of the built-in.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import platform  # noqa: E402
+import time  # noqa: E402
+
+import numba  # noqa: E402
+import numpy as np  # noqa: E402
+
+import cpfw  # noqa: E402
+
+
+@numba.njit
+def l96_drift(x, t):
+    """Lorenz-96 (F = 8) for a batch (N, d), as a user would write it."""
+    n, d = x.shape
+    out = np.empty_like(x)
+    for i in range(n):
+        for k in range(d):
+            out[i, k] = (x[i, (k + 1) % d] - x[i, k - 2]) * x[i, k - 1] - x[i, k] + 8.0
+    return out
+
+
+def cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def cycle_times(model, kernel, y, N: int, cycles: int, seed: int) -> tuple[float, float]:
+    """Median wall and CPU seconds per bootstrap cycle (after one warm-up cycle)."""
+    f = cpfw.make_filter("bootstrap", model, N=N, rng=seed, threads=1, kernel=kernel)
+    f.predict(y[0])
+    f.update(y[0])
+    wall, cpu = [], []
+    for k in range(1, cycles + 1):
+        w, c = time.perf_counter(), time.process_time()
+        f.predict(y[k])
+        f.update(y[k])
+        wall.append(time.perf_counter() - w)
+        cpu.append(time.process_time() - c)
+    return float(np.median(wall)), float(np.median(cpu))
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--d-x", type=int, default=400)
+    ap.add_argument("--N", type=int, default=100)
+    ap.add_argument("--cycles", type=int, default=5)
+    ap.add_argument("--rounds", type=int, default=3)
+    args = ap.parse_args(argv)
+    ref = cpfw.make_model("lorenz96", d_x=args.d_x, n_obs=args.cycles + 1, rng=0)
+    user = cpfw.make_model(
+        "user_sde", drift=l96_drift, d_x=args.d_x, diffusion=ref.sigma_x, H=ref.H,
+        sigma_y=ref.sigma_y, x0=ref.x0, prior_std=ref.sigma_x, n_obs=args.cycles + 1, rng=0,
+    )  # fmt: skip
+    y = cpfw.simulate(ref, rng=1)["y"].values[1:]
+    generic = cpfw.make_kernel("euler_maruyama", user, fused=False)
+    cases = {"built-in lorenz96": (ref, None), "user_sde, fused @njit drift": (user, None)}
+    cases["user_sde, generic kernel"] = (user, generic)
+    got: dict[str, list] = {name: [] for name in cases}
+    for r in range(args.rounds):
+        for name, (model, kernel) in cases.items():
+            got[name].append(cycle_times(model, kernel, y, args.N, args.cycles, seed=2 + r))
+    print(
+        f"bootstrap PF, Lorenz-96 d_x = {args.d_x}, N = {args.N}, one thread, {cpu_name()}; "
+        f"ms per cycle, medians of {args.rounds} rounds x {args.cycles} cycles"
+    )
+    print(f"{'model':>30} {'wall':>8} {'CPU':>8} {'CPU / built-in':>15}")
+    base = float(np.median([c for _, c in got["built-in lorenz96"]]))
+    out = {}
+    for name, rows in got.items():
+        wall = float(np.median([w for w, _ in rows]))
+        cpu = float(np.median([c for _, c in rows]))
+        out[name] = cpu / base
+        print(f"{name:>30} {1e3 * wall:8.1f} {1e3 * cpu:8.1f} {cpu / base:15.2f}")
+    print("target: the fused user drift within 1.2x of the built-in (CPU)")
+    return out
+
+
+if __name__ == "__main__":
+    main()
