@@ -175,15 +175,18 @@ class FilterBase:
             )
         return prior
 
-    def _window_move(self, x: np.ndarray, z_next: np.ndarray | None) -> Propagation:
+    def _window_move(
+        self, x: np.ndarray, z_next: np.ndarray | None, weights: np.ndarray | None = None
+    ) -> Propagation:
         """Move ``x`` (N, d_x) from t_n to t_{n+1} through K, or K^ with a constraint (which reads
-        the Window: y_{n} as ``y_prev``, ``z_next`` as y_{n+1}); the result as a Propagation."""
+        the Window: y_{n} as ``y_prev``, ``z_next`` as y_{n+1}, ``weights`` (N,) the normalised
+        weights of ``x`` or None for equal ones); the result as a Propagation."""
         t0, t1 = self._next_window()
         # a diverging path overflows: the filter detects the non-finite members after the move
         with thread_limit(self.threads), np.errstate(over="ignore", invalid="ignore"):
             if self.ckernel is None:
                 return Propagation(self.kernel.propagate(x, t0, t1, self.rng))
-            window = Window(self.n + 1, t0, t1, self._z_prev, z_next)
+            window = Window(self.n + 1, t0, t1, self._z_prev, z_next, weights)
             out = self.ckernel.propagate_window(x, window, self.rng)
         out.x = np.ascontiguousarray(out.x, dtype=np.float64)
         return out
@@ -223,6 +226,13 @@ class FilterBase:
             return None
         return kept["particles"], np.exp(kept["log_weights"])
 
+    def predictive_sample(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The one-step predictive of the state after the last predict, before y_n is used:
+        members (N, d_x) and normalised weights (N,); None when the filter has no sample (a
+        Gaussian filter: its ``x_prior``, ``P_prior`` say it). docs/method.md#predictive-scores.
+        """
+        return None
+
     def _summary(self) -> dict[str, Any]:
         """Whole-run figures for the Dataset's attributes (after the last step).
 
@@ -243,6 +253,7 @@ class FilterBase:
         zs: Any,
         keep_particles: Iterable[int] | None = None,
         step_callback: Callable[[FilterBase], None] | None = None,
+        predict_callback: Callable[[FilterBase], None] | None = None,
     ) -> xr.Dataset:
         """Filter y_1..y_M and return the results Dataset (docs/architecture.md#results).
 
@@ -257,6 +268,10 @@ class FilterBase:
             Called after every update (before the next predict), e.g. a
             :class:`cpfw.scores.ScoreCollector` scoring :meth:`weighted_sample` against the truth
             without keeping the particle history.
+        predict_callback : callable ``(filter) -> None``, optional
+            Called after every predict (before the update uses y_n), e.g. a
+            :class:`cpfw.predictive.PredictiveCollector` scoring :meth:`predictive_sample`
+            against the observation (docs/method.md#predictive-scores).
 
         Returns
         -------
@@ -282,6 +297,8 @@ class FilterBase:
         for n in range(M):
             zn = z[n]
             self.predict(zn)
+            if predict_callback is not None:
+                predict_callback(self)
             self.update(zn)
             if step_callback is not None:
                 step_callback(self)
@@ -354,7 +371,8 @@ _LONG_NAMES = {
     "log_likelihood": "increment of the log marginal likelihood estimate",
     "resampled": "resampling done at this step (1) or not (0)",
     "failed": "the step failed (1: not assimilated or not finite) or not (0)",
-    "n_nonfinite": "particles or members left non-finite by this step's move",
+    "n_nonfinite": "particles or members left non-finite by this step's move, or with a "
+    "non-finite predicted observation m(x) (particle filters)",
     "jitter": "diagonal jitter added to keep a covariance positive (semi-)definite",
     "particles": "particles after the update, before resampling",
     "log_weights": "normalised log-weights of the kept particles",

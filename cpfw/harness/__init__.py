@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import sys
+import time
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
@@ -98,10 +99,13 @@ def validate(spec: Spec) -> None:
     pt = spec.output.get("particle_times") if spec.output.get("keep") == "particles" else None
     for mp in spec.model_points():
         try:
-            model, _ = _dry_model(spec, mp)
+            # observations from a file: read and checked against the model's window and d_y
+            model, _ = make_data(spec, mp, 0) if spec.data else _dry_model(spec, mp)
         except ParameterError as exc:
             if isinstance(exc, SpecError):
                 raise
+            if exc.parameter.startswith("data."):
+                raise SpecError(exc.parameter, f"{exc} {spec.locate(('data', 'file'))}") from None
             raise SpecError(
                 f"model.{exc.parameter}", f"{exc} {spec.locate(('model', exc.parameter))}"
             ) from None
@@ -155,7 +159,7 @@ def _workers_used(executor: Any, max_workers: int | None, todo: list) -> int | N
 
 
 class Summary(dict):
-    """Counts of the last :func:`compare` call: total, computed, skipped, failed."""
+    """Counts of the last :func:`compare` call: total, computed, skipped, failed, wall (s)."""
 
 
 #: Counts of the most recent :func:`compare` in this process (for the CLI's report).
@@ -213,6 +217,7 @@ def compare(
         attributes ``spec`` and ``config`` (docs/architecture.md#results) and the provenance attributes
         of :mod:`cpfw.harness.provenance`.
     """
+    t_start = time.perf_counter()
     spec = load_spec(spec)
     if not (executor in EXECUTORS or isinstance(executor, str) and "://" in executor) and not (
         type(executor).__name__ == "Client"
@@ -269,6 +274,7 @@ def compare(
         skipped=len(keys) - len(todo),
         failed=sum(int(c["failed"]) for c in cells.values()),
         failed_now=failed,
+        wall=time.perf_counter() - t_start,
     )
     return results
 
