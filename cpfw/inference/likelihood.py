@@ -37,7 +37,7 @@ class Problem:
 
         self.ispec = ispec
         spec = ispec.spec
-        ensure_plugins(spec.plugins)
+        ensure_plugins(spec.plugins, spec.import_path())
         self.model_true, self.data = make_data(spec, (), 0)
         self.ys = observations_array(self.model_true, self.data["y"])
         self.model_name, self.base_params = spec.model_params(())

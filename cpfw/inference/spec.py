@@ -149,6 +149,9 @@ class InferSpec:
         params = t.get("params")
         if not isinstance(params, Mapping) or not params:
             raise ParameterError("infer.params", "give at least one parameter with its prior table")
+        from ..harness.cells import ensure_plugins
+
+        ensure_plugins(spec.plugins, spec.import_path())  # a model or filter of the spec's plugins
         name, model_params = spec.model_params(())
         accepted = accepted_parameters(get_registry().get("models", name).factory)
         priors = {}
