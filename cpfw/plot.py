@@ -59,6 +59,15 @@ def save(fig: Figure, path: str | Path, dpi: int = 120) -> Path:
     return path
 
 
+def _succeeded(ds: xr.Dataset, name: str) -> xr.DataArray:
+    """``ds[name]`` with the failed cells NaN: drawn as failed, kept out of the axis scales (a
+    diverged cell's finite 1e236 included; docs/architecture.md#failures)."""
+    da = ds[name]
+    if "failed" in ds:
+        da = da.where(ds["failed"] == 0)
+    return da
+
+
 def select_point(da: xr.DataArray, keep: Sequence[str], sel: dict) -> xr.DataArray:
     """Select ``sel`` on ``da``; every other sweep dim (not in ``keep``) must have size 1.
 
@@ -198,7 +207,9 @@ def nmse_vs(
         dim = sweep[0]
     if dim not in sweep:
         raise ParameterError("dim", f"{dim!r} is not a sweep dim; sweep dims: {sweep}")
-    da = select_point(ds["nmse"], ("filter", "run", dim), sel).transpose("filter", "run", dim)
+    da = select_point(_succeeded(ds, "nmse"), ("filter", "run", dim), sel).transpose(
+        "filter", "run", dim
+    )
     fig = _figure(6.8, 4.8)
     ax = fig.add_subplot()
     x = ds[dim].values
@@ -231,7 +242,7 @@ def nmse_by_filter(
     ``ds``: a results Dataset; sweep dims of size > 1 are selected with ``sel``. Failed runs
     (NaN) are left out and counted in the tick label.
     """
-    da = select_point(ds["nmse"], ("filter", "run"), sel).transpose("filter", "run")
+    da = select_point(_succeeded(ds, "nmse"), ("filter", "run"), sel).transpose("filter", "run")
     filters = [str(f) for f in da["filter"].values]
     fig = _figure(max(4.8, 1.1 * len(filters) + 2.4), 4.4)
     ax = fig.add_subplot()
@@ -279,7 +290,9 @@ def rmse_vs_time(
     dimension (a ``state`` dim or a ``d_x`` attribute) and it is not a sweep dim.
     """
     _check_band(band)
-    da = select_point(ds["rmse"], ("filter", "run", "time"), sel).transpose("filter", "run", "time")
+    da = select_point(_succeeded(ds, "rmse"), ("filter", "run", "time"), sel).transpose(
+        "filter", "run", "time"
+    )
     if "d_x" not in sel and "d_x" not in ds.dims:
         d_x = ds.attrs.get("d_x", ds.sizes.get("state"))
         if d_x is not None:

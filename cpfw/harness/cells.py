@@ -176,6 +176,16 @@ def _nonfinite_reason(out: xr.Dataset, nmse: float) -> str:
     return f"non-finite estimates: {where}; {n_failed} steps marked failed by the filter"
 
 
+def _divergence(spec: Spec, model, data: xr.Dataset, out: xr.Dataset) -> str:
+    """Why finite estimates diverged (:mod:`cpfw.harness.divergence`), "" when they did not."""
+    from .divergence import divergence_reason, sane_bound
+
+    user = spec.output.get("divergence_bound")
+    truth = data["truth"].values if "truth" in data else None
+    bound = sane_bound(model, data["y"].values, truth, user)
+    return divergence_reason(out["mean"].values, model.times[1:], bound, user is not None)
+
+
 def _takes_step_callback(filt: Any) -> bool:
     """Whether ``filt.batch_filter`` accepts ``step_callback=`` (FilterBase does; a plugin may not)."""
     import inspect
@@ -265,7 +275,7 @@ def _truth_cell(spec: Spec, key: CellKey, model, data: xr.Dataset, compile_time:
     ds["ess"] = ("time", np.asarray(ess, dtype=float))
     ds["runtime"] = runtime
     ds["n_collapsed"] = int(out["failed"].sum()) if "failed" in out else 0
-    reason = _nonfinite_reason(out, float(ds["nmse"]))
+    reason = _nonfinite_reason(out, float(ds["nmse"])) or _divergence(spec, model, data, out)
     ds["failed"] = np.int8(bool(reason))
     ds["error"] = reason
     ds = ds.merge(collector.dataset())  # crps, crps_time, coverage, rank_hist

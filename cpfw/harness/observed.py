@@ -155,6 +155,10 @@ def observed_cell(spec: Any, key: Any, model: Any, data: xr.Dataset, compile_tim
             f"non-finite estimates: the filter mean is not finite at {int(bad.sum())} of "
             f"{bad.size} observation times, first at t = {times[first]:g} (observation {first + 1})"
         )
+    if not reason:
+        from .cells import _divergence
+
+        reason = _divergence(spec, model, data, out)
     ds["failed"] = np.int8(bool(reason))
     ds["error"] = reason
     proper = bool(int(out.attrs.get("estimates_log_likelihood", 0)))

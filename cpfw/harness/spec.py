@@ -88,7 +88,7 @@ TOP_KEYS = (
     "base_dir",
     "data",
 )
-OUTPUT_KEYS = ("keep", "particle_times")
+OUTPUT_KEYS = ("keep", "particle_times", "divergence_bound")
 PLOT_KEYS = ("nmse_vs", "rmse_at", "kde")
 KDE_KEYS = ("run", "n", "components", "component_base", "point")
 RESERVED_DIMS = ("filter", "run", "time", "state", "obs", "particle", "kept_time")
@@ -365,6 +365,16 @@ class Spec:
         for key in self.output:
             if key not in OUTPUT_KEYS:
                 raise self._err(("output", key), f"unknown key; accepted: {', '.join(OUTPUT_KEYS)}")
+        bound = self.output.get("divergence_bound")
+        if bound is not None and (
+            isinstance(bound, bool)
+            or not isinstance(bound, int | float)
+            or not 0 < bound < float("inf")
+        ):
+            raise self._err(
+                ("output", "divergence_bound"),
+                f"must be a positive number (the largest sane |estimate|), got {bound!r}",
+            )
         keep = self.output.setdefault("keep", "estimates")
         if keep not in KEEP_CHOICES:
             raise self._err(

@@ -43,6 +43,8 @@ class Rejection(ConstraintBase):
         What a capped particle gets: its last draw, or a barrier path (default "keep").
     mu, k : float
         Barrier strength and sharpness for ``on_cap="barrier"`` (defaults 50, 100).
+    tame : bool
+        The barrier fallback's stable step at large h (default True; docs/method.md#barrier-step).
     prior_side, prior_box, region
         See :class:`~.base.ConstraintBase`.
     """
@@ -60,13 +62,14 @@ class Rejection(ConstraintBase):
         prior_side: float | None = 3.0,
         prior_box: Any = None,
         region: ConstraintSet | None = None,
+        tame: bool = True,
     ):
         self.max_tries = check_int("max_tries", max_tries, minimum=1)
         self.on_cap = check_choice("on_cap", on_cap, ("keep", "barrier"))
         super().__init__(p=p, prior_side=prior_side, prior_box=prior_box, region=region)
         # the fallback (validates mu and k even when on_cap="keep")
-        self.fallback = Barrier(mu=mu, k=k, p=p, prior_side=None, region=region)
-        self.params.update(max_tries=self.max_tries, on_cap=self.on_cap, mu=mu, k=k)
+        self.fallback = Barrier(mu=mu, k=k, p=p, prior_side=None, region=region, tame=tame)
+        self.params.update(max_tries=self.max_tries, on_cap=self.on_cap, mu=mu, k=k, tame=tame)
 
     def constrain(self, kernel: Kernel, model: Model) -> RejectionKernel:
         self.check_model(model)

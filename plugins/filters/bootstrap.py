@@ -20,15 +20,20 @@ class BootstrapPF(ParticleFilter):
     name = "bootstrap"
 
 
-def constrained(model, *, mu: float = 50.0, k: float = 100.0, p: float = 8.0, **params):
-    """The CPF preset: exactly ``BootstrapPF(model, constraint=Barrier(mu=mu, k=k, p=p), **params)``."""
+def constrained(
+    model, *, mu: float = 50.0, k: float = 100.0, p: float = 8.0, tame: bool = True, **params
+):
+    """The CPF preset: exactly ``BootstrapPF(model, constraint=Barrier(mu=mu, k=k, p=p,
+    tame=tame), **params)`` (``tame``: docs/method.md#barrier-step)."""
     if "constraint" in params:
         from cpfw.errors import ParameterError
 
         raise ParameterError("constraint", "the constrained preset is the barrier; use bootstrap")
     from cpfw import make_constraint
 
-    return BootstrapPF(model, constraint=make_constraint("barrier", mu=mu, k=k, p=p), **params)
+    return BootstrapPF(
+        model, constraint=make_constraint("barrier", mu=mu, k=k, p=p, tame=tame), **params
+    )
 
 
 def _preset_signature(preset, base) -> inspect.Signature:

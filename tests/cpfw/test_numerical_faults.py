@@ -161,13 +161,17 @@ def test_huge_inflation_fails_every_analysis_and_keeps_the_forecast(case, label)
 
 
 def _barrier_params(label):
+    # the explicit step (tame = False): the default tames mu = 1e6 into a stable step
+    # (docs/method.md#barrier-step), and this scenario is the step that overshoots
     if label == "constrained":
-        return {"mu": 1e6}
+        return {"mu": 1e6, "tame": False}
     if label == "rejection":
         return {
-            "constraint": cpfw.make_constraint("rejection", on_cap="barrier", mu=1e6, max_tries=5)
+            "constraint": cpfw.make_constraint(
+                "rejection", on_cap="barrier", mu=1e6, max_tries=5, tame=False
+            )
         }
-    return {"constraint": cpfw.make_constraint("barrier", mu=1e6)}
+    return {"constraint": cpfw.make_constraint("barrier", mu=1e6, tame=False)}
 
 
 @pytest.mark.parametrize("label", [*TAKES_CONSTRAINT, "constrained", "rejection"])

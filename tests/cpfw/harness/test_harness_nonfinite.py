@@ -14,12 +14,14 @@ SPEC = {
     "model": {"name": "lorenz96", "d_x": 8, "n_obs": 6},
     "filters": {
         "pf": {"filter": "bootstrap", "N": 20},
-        # mu h sigma_x^2 / sigma_y^2 = 1000: the barrier step overshoots and the members diverge
+        # mu h sigma_x^2 / sigma_y^2 = 1000 with the explicit step (tame = False; the default
+        # tames it, docs/method.md#barrier-step): the barrier step overshoots and the members
+        # diverge
         "wild": {
             "filter": "enkf",
             "N": 20,
             "constraint": "barrier",
-            "constraint_params": {"mu": 1e6},
+            "constraint_params": {"mu": 1e6, "tame": False},
         },
         # every analysis fails, the forecast is kept: finite estimates, a completed cell
         "inflated": {"filter": "etkf", "N": 20, "infl": 1e300},
@@ -76,7 +78,7 @@ def test_the_cli_sweep_counts_non_finite_cells_as_failed(tmp_path, capsys):
     spec.write_text(
         'seed = 3\nn_runs = 1\n[model]\nname = "lorenz96"\nd_x = 8\nn_obs = 6\n'
         '[filters.wild]\nfilter = "enkf"\nN = 20\nconstraint = "barrier"\n'
-        "constraint_params = {mu = 1e6}\n"
+        "constraint_params = {mu = 1e6, tame = false}\n"
     )
     code = main(["run", str(spec), "--out", str(tmp_path / "out"), "--executor", "serial"])
     captured = capsys.readouterr()
