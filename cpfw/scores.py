@@ -172,7 +172,9 @@ class ScoreCollector:
     """Scores of a filter's marginals against the truth, accumulated step by step.
 
     Pass it as ``batch_filter(zs, step_callback=collector)``: after each update it reads the
-    filter's :meth:`~cpfw.filtering.FilterBase.weighted_sample` and the truth at that step, and
+    filter's :meth:`~cpfw.filtering.FilterBase.weighted_sample` (a Gaussian filter without one:
+    its ``gaussian_marginal()``, the mean and standard deviation, scored in closed form) and the
+    truth at that step, and
     keeps only per-step sums (memory O(M + bins), not O(M N d_x)).
 
     Parameters
@@ -215,7 +217,12 @@ class ScoreCollector:
         n = self._step
         self._step += 1
         sample = filt.weighted_sample()
-        if sample is None or n >= self.truth.shape[0]:
+        if n >= self.truth.shape[0]:
+            return
+        if sample is None:
+            gaussian = getattr(filt, "gaussian_marginal", None)
+            if callable(gaussian):
+                self._score_gaussian(n, *gaussian())
             return
         x, w = sample
         y = self.truth[n]
@@ -229,6 +236,22 @@ class ScoreCollector:
         for j, a in enumerate(self.levels):
             self.hits[j, n] = int(np.count_nonzero(covered(s, y, a)))
         self.pit_counts += rank_histogram(pit(s, y, u), self.bins)
+        self.n_scored[n] = y.shape[0]
+
+    def _score_gaussian(self, n: int, mean: np.ndarray, std: np.ndarray) -> None:
+        """Step ``n`` of a Gaussian filter, whose marginal is N(mean, std^2) per component: the
+        closed-form CRPS, PIT = Phi(z) and the central intervals mean +- Phi^-1((1 + a)/2) std."""
+        from scipy.stats import norm
+
+        y = self.truth[n]
+        mean, std = np.asarray(mean, dtype=float), np.asarray(std, dtype=float)
+        if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(std)) and np.all(std > 0)):
+            return  # not finite, or a degenerate marginal: not scored
+        z = (y - mean) / std
+        self.crps_time[n] = float(np.mean(crps_gaussian(mean, std, y)))
+        for j, a in enumerate(self.levels):
+            self.hits[j, n] = int(np.count_nonzero(np.abs(z) <= norm.ppf(0.5 * (1.0 + a))))
+        self.pit_counts += rank_histogram(norm.cdf(z), self.bins)
         self.n_scored[n] = y.shape[0]
 
     def dataset(self) -> xr.Dataset:

@@ -204,6 +204,11 @@ class GaussianFilter(FilterBase):
             "failed": int(self.failed),
         }
 
+    def gaussian_marginal(self) -> tuple[np.ndarray, np.ndarray]:
+        """The marginal after the last update, N(x, diag P): (mean (d_x,), std (d_x,)); the
+        harness's calibration scores read it (docs/method.md#calibration-scores)."""
+        return self.x_post.copy(), np.sqrt(np.clip(np.diag(self.P_post), 0.0, None))
+
     def _summary(self) -> dict[str, Any]:
         out = super()._summary()
         out["n_failed"] = int(self.n_failed)

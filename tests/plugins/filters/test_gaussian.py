@@ -161,3 +161,23 @@ def test_failed_step_is_recorded_not_raised(name):
     np.testing.assert_array_equal(kf.x_post, kf.x_prior)  # not assimilated
     np.testing.assert_allclose(out["mean"].values[2], kf.x_prior)
     assert np.isfinite(out["mean"].values).all()
+
+
+def test_calibration_scores_of_a_gaussian_filter_in_closed_form():
+    # the harness's ScoreCollector scores N(x, diag P) per component in closed form
+    from scipy.stats import norm
+
+    from cpfw.scores import ScoreCollector, crps_gaussian
+
+    model, ys = linear_case(n_obs=12)
+    truth = cpfw.simulate(model, rng=4)["truth"].values[1:]
+    sc = ScoreCollector(truth, np.random.default_rng(0))
+    out = cpfw.make_filter("kalman", model).batch_filter(ys, step_callback=sc)
+    m, s = out["mean"].values, np.sqrt(out["var"].values)
+    np.testing.assert_allclose(sc.crps_time, crps_gaussian(m, s, truth).mean(axis=1), rtol=1e-12)
+    z = np.abs(truth - m) / s
+    ds = sc.dataset()
+    for a in (0.5, 0.9):
+        got = float(ds["coverage"].sel(level=a))
+        assert got == np.mean(z <= norm.ppf(0.5 + a / 2))
+    assert int(ds["rank_hist"].sum()) == truth.size
