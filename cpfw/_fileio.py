@@ -12,10 +12,13 @@ kept)`` (docs/architecture.md#storage).
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import stat
+import sys
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -86,6 +89,25 @@ def ensure_dir(path: str | Path, note: str = "") -> Path:
     return path
 
 
+@contextlib.contextmanager
+def _local_write_lock() -> Iterator[None]:
+    """Let xarray lock a netCDF write with a lock of this process, not of a dask scheduler.
+
+    xarray takes its write lock from the active dask scheduler: with a ``distributed.Client``
+    active (``cpfw run --executor dask``, in its workers too) that is a lock held on the scheduler,
+    many round trips a file (139-174 ms for a 15 KB cell file against 10.7 ms without a Client,
+    issue 23). A temporary file of this process is written by this process alone, so the local
+    (threaded) scheduler's lock is enough; dask's configuration is untouched when dask is not
+    imported (then no Client exists).
+    """
+    dask = sys.modules.get("dask")
+    if dask is None or not hasattr(dask, "config"):
+        yield
+        return
+    with dask.config.set(scheduler="synchronous"):
+        yield
+
+
 def _special_kind(path: Path) -> str | None:
     """None for a new path or a regular file (through symlinks); else what ``path`` is."""
     try:
@@ -113,7 +135,8 @@ def _payload_bytes(payload: bytes | Any) -> bytes:
         return bytes(payload)
     with tempfile.TemporaryDirectory(prefix="cpfw-") as d:
         tmp = Path(d) / "payload.nc"
-        payload.to_netcdf(tmp, engine="netcdf4")
+        with _local_write_lock():
+            payload.to_netcdf(tmp, engine="netcdf4")
         return tmp.read_bytes()
 
 
@@ -155,7 +178,8 @@ def write_atomic(path: str | Path, payload: bytes | Any, note: str = "") -> None
         if isinstance(payload, bytes | bytearray):
             tmp.write_bytes(payload)
         else:
-            payload.to_netcdf(tmp, engine="netcdf4")
+            with _local_write_lock():
+                payload.to_netcdf(tmp, engine="netcdf4")
         os.replace(tmp, path)
     except OSError as exc:
         raise storage_error(exc, path, note) from exc
