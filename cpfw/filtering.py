@@ -164,15 +164,29 @@ class FilterBase:
             )
         return prior
 
-    def _window_move(self, x: np.ndarray, z_next: np.ndarray | None) -> Propagation:
+    def _window_move(
+        self,
+        x: np.ndarray,
+        z_next: np.ndarray | None,
+        *,
+        n: int | None = None,
+        z_prev: np.ndarray | None = None,
+    ) -> Propagation:
         """Move ``x`` (N, d_x) from t_n to t_{n+1} through K, or K^ with a constraint (which reads
-        the Window: y_{n} as ``y_prev``, ``z_next`` as y_{n+1}); the result as a Propagation."""
-        t0, t1 = self._next_window()
+        the Window: y_{n} as ``y_prev``, ``z_next`` as y_{n+1}); the result as a Propagation.
+
+        ``n`` (with ``z_prev`` = y_n): that window instead of the current one (a resample-move
+        step redraws the last window, docs/method.md#resample-move)."""
+        if n is None:
+            n, z_prev = self.n, self._z_prev
+            t0, t1 = self._next_window()
+        else:
+            t0, t1 = float(self.model.times[n]), float(self.model.times[n + 1])
         # a diverging path overflows: the filter detects the non-finite members after the move
         with thread_limit(self.threads), np.errstate(over="ignore", invalid="ignore"):
             if self.ckernel is None:
                 return Propagation(self.kernel.propagate(x, t0, t1, self.rng))
-            window = Window(self.n + 1, t0, t1, self._z_prev, z_next)
+            window = Window(n + 1, t0, t1, z_prev, z_next)
             out = self.ckernel.propagate_window(x, window, self.rng)
         out.x = np.ascontiguousarray(out.x, dtype=np.float64)
         return out

@@ -39,6 +39,7 @@ from .filtering import FilterBase, resolve_constraint
 from .numerics import check_ancestors, log_normalise, nonfinite_rows, unresolved
 from .protocols import Constraint, Kernel, Model, Resampler
 from .registry import get_registry
+from .rejuvenation import Rejuvenation, imh_move
 from .rng import RngLike
 from .validation import check_int, check_plugin_name, check_unit_interval
 
@@ -104,6 +105,17 @@ class ParticleFilter(FilterBase):
     threads : int or None
         Threads for the fused kernels (None: every core when run directly, one in harness
         cells; docs/performance.md#threads). One seed gives the same numbers for any value.
+    regularise : float >= 0
+        Kernel jitter after each resampling, bandwidth this scale times the optimal Gaussian one (0: off).
+    regularise_which : "all" or "duplicates"
+        Jitter every resampled particle, or only the copies of an ancestor drawn more than once.
+    move : None, "none" or "imh"
+        Exact resample-move: an independent Metropolis-Hastings step from the window's kernel.
+    move_steps : int >= 1
+        IMH proposals per particle at each resampling (with ``move="imh"``).
+
+    The last four are the rejuvenation options (:mod:`cpfw.rejuvenation`,
+    docs/method.md#regularisation, docs/method.md#resample-move); all default to off.
 
     Attributes
     ----------
@@ -126,6 +138,8 @@ class ParticleFilter(FilterBase):
         Particles that the last move left non-finite (they have weight 0).
     diagnostics : dict[str, float]
         The constrained kernel's figures for the last window (recorded per step).
+    move_acceptance : float
+        With ``move``: the IMH acceptance rate of the last step (NaN without a resampling).
     """
 
     name = "bootstrap"
@@ -141,8 +155,13 @@ class ParticleFilter(FilterBase):
         resampler: str | Resampler = "multinomial",
         ess_threshold: float = 0.7,
         threads: int | None = None,
+        regularise: float = 0.0,
+        regularise_which: str = "all",
+        move: str | None = None,
+        move_steps: int = 1,
     ):
         self.N = check_int("N", N, minimum=1)
+        self.rejuvenation = Rejuvenation(regularise, regularise_which, move, move_steps)
         self.ess_threshold = check_unit_interval("ess_threshold", ess_threshold)
         self.resampler_name = resampler if isinstance(resampler, str) else repr(resampler)
         self.resampler = resolve_resampler(resampler)
@@ -165,6 +184,9 @@ class ParticleFilter(FilterBase):
         self._nonfinite: np.ndarray | None = None  # (N,) bool after a move that produced some
         self._prior_logw: np.ndarray | None = self._uniform_logw
         self._kept_src = (self.particles, self.log_weights)
+        self._window_start: np.ndarray | None = None  # the last move's x, for a resample-move
+        self._window_key: tuple[int, np.ndarray | None, np.ndarray | None] | None = None
+        self.move_acceptance = float("nan")
         self._set_estimate(prior=True, post=True)
 
     # -- weights and estimates -------------------------------------------------------------------
@@ -240,6 +262,8 @@ class ParticleFilter(FilterBase):
         ``diagnostics``, and the particles that are not finite after the move: ``_nonfinite``
         ((N,) bool, or None when every particle is finite) and ``n_nonfinite`` (how many).
         """
+        if self.rejuvenation.moves:  # the parents and the Window, for a resample-move
+            self._window_start, self._window_key = x, (self.n, self._z_prev, z_next)
         out = self._window_move(x, z_next)
         self.particles = out.x
         self._proposal_logw = out.log_weight
@@ -288,18 +312,36 @@ class ParticleFilter(FilterBase):
 
         A particle made non-finite by this step's move gets -inf (weight 0).
         """
+        return self._path_log_increment(z, self.particles, self._proposal_logw, self._nonfinite)
+
+    def _path_log_increment(
+        self,
+        z: np.ndarray | None,
+        x: np.ndarray,
+        proposal_logw: np.ndarray | None,
+        nonfinite: np.ndarray | None,
+    ) -> np.ndarray | None:
+        """:meth:`_log_increment` for end points ``x`` (N, d_x) with the move's log-weights
+        ``proposal_logw`` (N,) and non-finite rows ``nonfinite`` ((N,) bool), each or None."""
         with np.errstate(over="ignore", invalid="ignore"):
-            inc = None if z is None else self.model.loglik(z, self.particles)
-            if self._proposal_logw is not None:
-                p = np.asarray(self._proposal_logw, dtype=float)
+            inc = None if z is None else self.model.loglik(z, x)
+            if proposal_logw is not None:
+                p = np.asarray(proposal_logw, dtype=float)
                 inc = p if inc is None else inc + p
             if z is not None and self.constraint is not None:
-                mask = self.constraint.log_weight_mask(z, self.particles, self.model)
+                mask = self.constraint.log_weight_mask(z, x, self.model)
                 if mask is not None:
                     inc = inc + mask
-        if self._nonfinite is not None:
-            inc = np.where(self._nonfinite, -np.inf, 0.0 if inc is None else inc)
+        if nonfinite is not None:
+            inc = np.where(nonfinite, -np.inf, 0.0 if inc is None else inc)
         return inc
+
+    def _repropagate(self, x: np.ndarray):
+        """Fresh draws of the last window's move from ``x`` (N, d_x), as a Propagation."""
+        n, z_prev, z_next = self._window_key
+        out = self._window_move(x, z_next, n=n, z_prev=z_prev)
+        out.x = np.ascontiguousarray(out.x, dtype=np.float64)
+        return out
 
     def _reweight(self, inc: np.ndarray) -> float:
         """Add ``inc`` (N,) to the log-weights and normalise; returns log sum_i w_i exp(inc_i).
@@ -343,6 +385,7 @@ class ParticleFilter(FilterBase):
         z = self._check_z(z)
         self.resampled = False
         self.failed = False
+        self.move_acceptance = float("nan")
         inc = self._log_increment(z)
         self.log_likelihood = 0.0 if inc is None else self._reweight(inc)
         self._finish_update(z)
@@ -382,9 +425,23 @@ class ParticleFilter(FilterBase):
 
     def _resample(self) -> None:
         idx = self._ancestors(self._w)
-        self.particles = self.particles[idx]
+        self.particles = self._rejuvenate(self.particles[idx], idx, self.particles, self._w)
         self._set_log_weights(self._uniform_logw)
         self.resampled = True
+
+    def _rejuvenate(
+        self, x: np.ndarray, idx: np.ndarray, x_before: np.ndarray, w_before: np.ndarray
+    ) -> np.ndarray:
+        """The step after resampling (docs/method.md#regularisation,
+        docs/method.md#resample-move): ``x`` = x_before[idx] (N, d_x) jittered or moved (in
+        place); as it is when both options are off."""
+        rj = self.rejuvenation
+        if rj.moves:
+            self.move_acceptance = imh_move(self, x, idx, rj.move_steps)
+        elif rj.regularise > 0:
+            with np.errstate(over="ignore", invalid="ignore"):
+                rj.jitter(x, idx, x_before, w_before, self.rng)
+        return x
 
     # -- output ------------------------------------------------------------------------------
     def _record(self) -> dict[str, Any]:
@@ -396,6 +453,8 @@ class ParticleFilter(FilterBase):
             "failed": int(self.failed),
             "n_nonfinite": self.n_nonfinite,
         }
+        if self.rejuvenation.moves:
+            rec["move_acceptance"] = self.move_acceptance
         rec.update(self.diagnostics)
         return rec
 
@@ -417,4 +476,5 @@ class ParticleFilter(FilterBase):
             "kernel": getattr(self.kernel, "name", type(self.kernel).__name__),
             "constraint": None if self.constraint is None else self.constraint.name,
             "constraint_params": getattr(self.constraint, "params", None),
+            **self.rejuvenation.config(),
         }

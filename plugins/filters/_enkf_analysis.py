@@ -87,12 +87,15 @@ def enkf_analysis(
     noise: ObsNoise,
     rng: np.random.Generator,
     info: dict | None = None,
+    centre: bool = False,
 ) -> tuple[np.ndarray, float]:
     """Stochastic EnKF with perturbed observations (Burgers et al. 1998).
 
-        E_a = E + (z + eps - HE) S^{-1} Y^T A / (N - 1),   eps^i ~ N(0, R) i.i.d. (not re-centred)
+        E_a = E + (z + eps - HE) S^{-1} Y^T A / (N - 1),   eps^i ~ N(0, R) i.i.d.
 
     i.e. every member gets x^i + K (z + eps^i - H x^i) with the ensemble gain K = P_xy S^{-1}.
+    ``centre=True`` subtracts the perturbations' ensemble mean first (eps^i - mean_j eps^j, as
+    DAPPER's ``EnKF('PertObs')``), so the analysis mean is exactly xbar + K (z - ybar).
     Cost O(N m d + N m^2 + m^3); S is factored once by Cholesky (:func:`cho_factor_jittered`;
     ``info["jitter"]`` receives the jitter added to S, 0 when S was positive definite).
     """
@@ -105,7 +108,10 @@ def enkf_analysis(
     cf, jitter = cho_factor_jittered(S)
     if info is not None:
         info["jitter"] = jitter
-    innov = (z + noise.sample(N, rng)) - HE  # (N, m)
+    eps = noise.sample(N, rng)
+    if centre:
+        eps -= eps.mean(axis=0)
+    innov = (z + eps) - HE  # (N, m)
     G = cho_solve(cf, innov.T, check_finite=False).T  # (N, m): (z + eps - HE) S^{-1}
     Ea = E + G @ ((Y.T @ A) / (N - 1))
     d = z - ybar

@@ -26,6 +26,12 @@ step 4 go through the constrained kernel K^_n (the Window carries y_{n-1} and y_
 pi^_0 and a truncation mask is added to the weights; the first stage keeps the noise-free path
 of the unconstrained kernel. The filter is then the APF for the constrained model S^ (the
 first-stage weights only shape the proposal, so any positive choice keeps it consistent).
+
+Rejuvenation (:mod:`cpfw.rejuvenation`): ``regularise`` jitters the first-stage draws
+x_{n-1}^{a_i} before step 4, with the bandwidth's covariance from the lambda-weighted particles
+(docs/method.md#regularisation); ``move="imh"`` ends each update with a resampling by the
+second-stage weights and the IMH move of the end points given their parents (a resample-move APF,
+docs/method.md#resample-move), so the next first stage starts from equal weights.
 """
 
 from __future__ import annotations
@@ -65,6 +71,10 @@ class AuxiliaryPF(ParticleFilter):
         resampler: str | Resampler = "multinomial",
         ess_threshold: float = 1.0,
         threads: int | None = None,
+        regularise: float = 0.0,
+        regularise_which: str = "all",
+        move: str | None = None,
+        move_steps: int = 1,
     ):
         super().__init__(
             model,
@@ -75,6 +85,10 @@ class AuxiliaryPF(ParticleFilter):
             resampler=resampler,
             ess_threshold=ess_threshold,
             threads=threads,
+            regularise=regularise,
+            regularise_which=regularise_which,
+            move=move,
+            move_steps=move_steps,
         )
         self.first_stage_log_likelihood: float | None = None
         self.first_stage_ess = float("nan")
@@ -101,7 +115,10 @@ class AuxiliaryPF(ParticleFilter):
         self.first_stage_ess = float(1.0 / (lam @ lam))
         a = self._ancestors(lam)
         self._log_lambda = log_g_mu[a]
-        self._move(self.particles[a], z_next)
+        x = self.particles[a]
+        if self.rejuvenation.regularise > 0:  # jitter the first-stage draws (bandwidth from lambda)
+            x = self._rejuvenate(x, a, self.particles, lam)
+        self._move(x, z_next)
         self._set_log_weights(self._uniform_logw)
         self._first_resampled = True
         self.n += 1
@@ -140,7 +157,8 @@ class AuxiliaryPF(ParticleFilter):
         else:
             self.log_likelihood = self.first_stage_log_likelihood + second
         self._log_lambda = None
-        self._finish_update(z, resample=False)
+        # with move: resample by the second-stage weights and move (a resample-move APF)
+        self._finish_update(z, resample=self.rejuvenation.moves and not self.failed)
 
     def _record(self) -> dict[str, Any]:
         rec = super()._record()

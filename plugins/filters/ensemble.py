@@ -21,7 +21,7 @@ from cpfw import hookimpl
 from cpfw.errors import ParameterError
 from cpfw.protocols import Constraint, Kernel, Model, PluginSpec
 from cpfw.rng import RngLike
-from cpfw.validation import check_float
+from cpfw.validation import check_bool, check_float
 
 from ._enkf_analysis import ObsNoise, enkf_analysis, etkf_analysis, letkf_analysis
 from ._ensemble_base import EnsembleFilter
@@ -31,15 +31,54 @@ __all__ = ["EnKF", "ETKF", "LETKF"]
 
 
 class EnKF(EnsembleFilter):
-    """Stochastic EnKF with perturbed observations (Burgers, van Leeuwen & Evensen 1998)."""
+    """Stochastic EnKF with perturbed observations (Burgers, van Leeuwen & Evensen 1998).
+
+    Parameters
+    ----------
+    centre_perturbations : bool
+        Subtract the perturbed observations' ensemble mean (DAPPER's PertObs); default False.
+
+    The other parameters are those of the ensemble base (docs/method.md#ensemble-filters).
+    """
 
     name = "enkf"
 
+    def __init__(
+        self,
+        model: Model,
+        *,
+        N: int = 100,
+        rng: RngLike = 0,
+        kernel: str | Kernel | None = None,
+        constraint: str | Constraint | None = None,
+        infl: float = 1.0,
+        rot: bool = False,
+        centre_perturbations: bool = False,
+        threads: int | None = None,
+    ):
+        self.centre_perturbations = check_bool("centre_perturbations", centre_perturbations)
+        super().__init__(
+            model,
+            N=N,
+            rng=rng,
+            kernel=kernel,
+            constraint=constraint,
+            infl=infl,
+            rot=rot,
+            threads=threads,
+        )
+
     def _analysis(self, E, HE, z, noise, mask):
         info: dict = {}
-        out = enkf_analysis(E, HE, z, noise, self.rng, info=info)
+        out = enkf_analysis(E, HE, z, noise, self.rng, info=info, centre=self.centre_perturbations)
         self.jitter = info["jitter"]
         return out
+
+    def config(self):
+        cfg = super().config()
+        if self.centre_perturbations:
+            cfg["centre_perturbations"] = True
+        return cfg
 
 
 class ETKF(EnsembleFilter):

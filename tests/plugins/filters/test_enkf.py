@@ -131,6 +131,42 @@ def test_enkf_update_is_the_perturbed_observation_kalman_update():
     assert f.log_likelihood == pytest.approx(ll, abs=1e-10)
 
 
+def test_centred_perturbations_move_the_mean_by_the_kalman_gain():
+    """centre_perturbations=True: the same draws with their ensemble mean removed, so the analysis
+    mean is exactly xbar + K (z - H xbar); without it the mean is off by K mean(eps)."""
+    m = cpfw.make_model(
+        "linear_gaussian",
+        A=-np.eye(3),
+        B=np.eye(3),
+        H=[[1.0, 0.0, 0.5], [0.0, 1.0, -1.0]],
+        R=[[0.2, 0.05], [0.05, 0.1]],
+        P0=np.eye(3),
+        rng=0,
+    )
+    P = np.array([[1.0, 0.3, 0.1], [0.3, 2.0, -0.4], [0.1, -0.4, 0.5]])
+    E = exact_ensemble(np.array([0.5, -1.0, 2.0]), P, 7, np.random.default_rng(6))
+    z = np.array([0.7, -2.2])
+    S = m.H @ P @ m.H.T + m.R
+    K = P @ m.H.T @ np.linalg.inv(S)
+    means = {}
+    for centre in (True, False):
+        f = cpfw.make_filter("enkf", m, N=7, rng=5, centre_perturbations=centre)
+        f.ensemble = E.copy()
+        rng_copy = copy.deepcopy(f.rng)
+        f.update(z)
+        eps = rng_copy.standard_normal((7, 2)) @ np.linalg.cholesky(m.R).T
+        if centre:
+            eps -= eps.mean(axis=0)
+        np.testing.assert_allclose(f.ensemble, E + (z + eps - E @ m.H.T) @ K.T, atol=1e-10)
+        means[centre] = f.ensemble.mean(axis=0)
+    exact = E.mean(axis=0) + K @ (z - m.H @ E.mean(axis=0))
+    np.testing.assert_allclose(means[True], exact, atol=1e-10)
+    assert np.max(np.abs(means[False] - exact)) > 1e-3
+    with pytest.raises(ParameterError) as err:
+        cpfw.make_filter("enkf", m, N=7, centre_perturbations=1)
+    assert err.value.parameter == "centre_perturbations"
+
+
 def test_batch_filter_dataset():
     m = linear_model(n_obs=5)
     data = cpfw.simulate(m, rng=1)
