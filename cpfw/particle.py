@@ -197,13 +197,18 @@ class ParticleFilter(FilterBase):
     # -- what the log-likelihood is ----------------------------------------------------------------
     @property
     def estimates_log_likelihood(self) -> bool:
-        """True unless a constraint changes the model (docs/method.md#what-the-log-likelihood-estimates)."""
+        """True unless a constraint changes the model, or ``regularise`` jitters it
+        (docs/method.md#what-the-log-likelihood-estimates, docs/method.md#regularisation)."""
+        if self.rejuvenation.regularise > 0:
+            return False
         c = self.constraint
         return c is None or bool(getattr(c, "keeps_target", False))
 
     @property
     def log_likelihood_target(self) -> str:
         """What ``log_likelihood`` is, in one phrase."""
+        if self.rejuvenation.regularise > 0:
+            return "log evidence of the regularised (jittered) filter (not log p(y_1:n) of the model)"
         if self.constraint is None:
             return "log p(y_1:n) of the model (unbiased in exp)"
         if self.estimates_log_likelihood:

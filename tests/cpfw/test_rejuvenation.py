@@ -162,11 +162,11 @@ def test_the_invariance_check_has_power():
     assert np.max(np.abs(x.mean(axis=0) - m) / se) > 10
 
 
-def _replicates(model, ys, km, kv, reps, **kw):
+def _replicates(filt, model, ys, km, kv, reps, **kw):
     e, v, acc = [], [], []
     for r in range(reps):
         out = cpfw.make_filter(
-            "bootstrap", model, N=500, rng=300 + r, ess_threshold=1.0, **kw
+            filt, model, N=500, rng=300 + r, ess_threshold=1.0, **kw
         ).batch_filter(ys)
         e.append(out["mean"].values - km)
         v.append(out["var"].values / kv - 1.0)
@@ -177,15 +177,16 @@ def _replicates(model, ys, km, kv, reps, **kw):
     return e.mean(axis=(1, 2)), np.array(v).mean(axis=(1, 2)), np.array(acc)
 
 
-def test_moved_filter_targets_what_the_plain_filter_targets(lg):
+@pytest.mark.parametrize("filt", ["bootstrap", "auxiliary"])
+def test_moved_filter_targets_what_the_plain_filter_targets(lg, filt):
     """Over 20 replicates, the moved PF's mean error and relative variance error against the
     Kalman filter agree with the plain PF's (same N, the same finite-N bias) within 4 combined
     standard errors; the regularised PF's variance error does not (its O(h^2) inflation)."""
     model, ys, (km, kv, _) = lg
     reps = 20
-    plain = _replicates(model, ys, km, kv, reps)
-    moved = _replicates(model, ys, km, kv, reps, move="imh")
-    jittered = _replicates(model, ys, km, kv, reps, regularise=1.0)
+    plain = _replicates(filt, model, ys, km, kv, reps)
+    moved = _replicates(filt, model, ys, km, kv, reps, move="imh")
+    jittered = _replicates(filt, model, ys, km, kv, reps, regularise=1.0)
 
     def z(a, b):
         return (a.mean() - b.mean()) / np.sqrt((a.var(ddof=1) + b.var(ddof=1)) / reps)
@@ -212,3 +213,14 @@ def test_apf_and_cpf_run_with_rejuvenation(filt, kw):
         assert np.isfinite(acc).any() and '"move": "imh"' in cfg
     else:
         assert '"regularise": 0.5' in cfg
+
+
+@pytest.mark.parametrize("filt", ["bootstrap", "auxiliary"])
+def test_what_the_log_likelihood_estimates(lg, filt):
+    # the move keeps the target (and the unbiased likelihood estimate); the jitter does not
+    model = lg[0]
+    moved = cpfw.make_filter(filt, model, N=10, move="imh")
+    jittered = cpfw.make_filter(filt, model, N=10, regularise=1.0)
+    assert moved.estimates_log_likelihood is True
+    assert jittered.estimates_log_likelihood is False
+    assert "regularised" in jittered.log_likelihood_target
