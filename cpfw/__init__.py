@@ -15,11 +15,13 @@ from __future__ import annotations
 
 from typing import Any
 
+from . import threads  # noqa: F401  (first: OpenMP's wait policy before numba's first parallel call)
 from ._version import __version__
 from .errors import (
     CpfwError,
     DuplicatePluginError,
     LockedError,
+    MissingDependencyError,
     NumericalError,
     ParameterError,
     PluginError,
@@ -32,6 +34,7 @@ from .errors import (
 from .hookspecs import hookimpl, hookspec
 from .kernels import make_kernel
 from .metrics import nmse, rmse
+from .observations_io import observations_for, read_observations
 from .protocols import (
     ConstrainedKernel,
     Constraint,
@@ -41,6 +44,7 @@ from .protocols import (
     PluginSpec,
     Propagation,
     Resampler,
+    Smoother,
     Window,
 )
 from .registry import get_registry, plugins, register, unregister
@@ -50,6 +54,7 @@ from .simulate import simulate
 __all__ = [
     "__version__",
     "CpfwError",
+    "MissingDependencyError",
     "ConstrainedKernel",
     "Constraint",
     "DuplicatePluginError",
@@ -64,6 +69,7 @@ __all__ = [
     "PluginSpec",
     "Propagation",
     "Resampler",
+    "Smoother",
     "StorageError",
     "StorageWarning",
     "UnknownNameError",
@@ -79,7 +85,10 @@ __all__ = [
     "make_kernel",
     "make_model",
     "make_resampler",
+    "make_smoother",
     "nmse",
+    "observations_for",
+    "read_observations",
     "plugins",
     "register",
     "rmse",
@@ -110,6 +119,12 @@ def make_constraint(name: str, **params: Any) -> Constraint:
 def make_resampler(name: str, **params: Any) -> Resampler:
     """The resampler plugin ``name``: a callable ``(weights, rng) -> ancestor indices``."""
     return get_registry().make("resamplers", name, **params)
+
+
+def make_smoother(name: str, filter: Filter, **params: Any) -> Smoother:
+    """The smoother plugin ``name`` ("rts", "ffbs", "fixed_lag") on a fresh ``filter``;
+    ``.smooth(zs)`` returns the smoothed means, variances and draws (docs/method.md#smoothers)."""
+    return get_registry().make("smoothers", name, filter, **params)
 
 
 def __getattr__(name: str) -> Any:

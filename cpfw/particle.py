@@ -18,7 +18,8 @@ One observation cycle of the bootstrap PF (docs/method.md#continuous-discrete-mo
 
 Failures (docs/architecture.md#failures) are recorded, never raised, and never reported as a
 success. A particle that a move makes non-finite gets weight 0 in that same step, observed or not
-(counted per step in ``n_nonfinite``; its lost mass lowers log Z_n as a likelihood of 0 would). A
+(counted per step in ``n_nonfinite``; its lost mass lowers log Z_n as a likelihood of 0 would); so
+does a finite particle whose predicted observation m(x) is not finite (counted there too). A
 step *fails* when no particle keeps a positive weight (every log-weight -inf or NaN, or every
 particle non-finite), when a finite log-weight increment exceeds :data:`cpfw.numerics.LOGLIK_LIMIT`
 in magnitude (float64 no longer resolves the weight ratios: an extreme observation), or when the
@@ -140,7 +141,8 @@ class ParticleFilter(FilterBase):
     n_failed : int
         Number of failed steps.
     n_nonfinite : int
-        Particles that the last move left non-finite (they have weight 0).
+        Particles that the last move left non-finite, or whose m(x) is not finite on the observed
+        components (they have weight 0).
     diagnostics : dict[str, float]
         The constrained kernel's figures for the last window (recorded per step).
     move_acceptance : float
@@ -192,6 +194,8 @@ class ParticleFilter(FilterBase):
         self._window_start: np.ndarray | None = None  # the last move's x, for a resample-move
         self._window_key: tuple[int, np.ndarray | None, np.ndarray | None] | None = None
         self.move_acceptance = float("nan")
+        self._history: dict[str, list] | None = None  # opt-in: keep_history()
+        self._parents: np.ndarray | None = None  # ancestors drawn since the last recorded step
         self._set_estimate(prior=True, post=True)
 
     # -- what the log-likelihood is ----------------------------------------------------------------
@@ -208,7 +212,9 @@ class ParticleFilter(FilterBase):
     def log_likelihood_target(self) -> str:
         """What ``log_likelihood`` is, in one phrase."""
         if self.rejuvenation.regularise > 0:
-            return "log evidence of the regularised (jittered) filter (not log p(y_1:n) of the model)"
+            return (
+                "log evidence of the regularised (jittered) filter (not log p(y_1:n) of the model)"
+            )
         if self.constraint is None:
             return "log p(y_1:n) of the model (unbiased in exp)"
         if self.estimates_log_likelihood:
@@ -338,7 +344,9 @@ class ParticleFilter(FilterBase):
 
         A particle made non-finite by this step's move gets -inf (weight 0).
         """
-        return self._path_log_increment(z, self.particles, self._proposal_logw, self._nonfinite)
+        return self._path_log_increment(
+            z, self.particles, self._proposal_logw, self._nonfinite, count_nonfinite=True
+        )
 
     def _path_log_increment(
         self,
@@ -346,11 +354,17 @@ class ParticleFilter(FilterBase):
         x: np.ndarray,
         proposal_logw: np.ndarray | None,
         nonfinite: np.ndarray | None,
+        *,
+        count_nonfinite: bool = False,
     ) -> np.ndarray | None:
         """:meth:`_log_increment` for end points ``x`` (N, d_x) with the move's log-weights
-        ``proposal_logw`` (N,) and non-finite rows ``nonfinite`` ((N,) bool), each or None."""
+        ``proposal_logw`` (N,) and non-finite rows ``nonfinite`` ((N,) bool), each or None;
+        ``count_nonfinite``: add the particles with a non-finite m(x) to ``n_nonfinite`` (for the
+        filter's own particles, not a move's proposals)."""
         with np.errstate(over="ignore", invalid="ignore"):
             inc = None if z is None else self.model.loglik(z, x)
+            if inc is not None and count_nonfinite:
+                self.n_nonfinite += self._nonfinite_predictions(z, inc)
             if proposal_logw is not None:
                 p = np.asarray(proposal_logw, dtype=float)
                 inc = p if inc is None else inc + p
@@ -368,6 +382,19 @@ class ParticleFilter(FilterBase):
         out = self._window_move(x, z_next, n=n, z_prev=z_prev)
         out.x = np.ascontiguousarray(out.x, dtype=np.float64)
         return out
+
+    def _nonfinite_predictions(self, z: np.ndarray, loglik: np.ndarray) -> int:
+        """How many particles with a finite state have a non-finite m(x) on the components
+        observed in ``z`` (their log g_n is NaN or -inf, so they get weight 0 and are counted in
+        ``n_nonfinite``); m is evaluated again only at the particles whose log g_n is not finite."""
+        cand = ~np.isfinite(np.asarray(loglik, dtype=float))
+        if self._nonfinite is not None:
+            cand &= ~self._nonfinite
+        if not cand.any():
+            return 0
+        with np.errstate(all="ignore"):
+            m = np.asarray(self.model.obs_mean(self.particles[cand]), dtype=float)
+        return int((~np.isfinite(m[:, ~np.isnan(z)])).any(axis=1).sum())
 
     def _reweight(self, inc: np.ndarray) -> float:
         """Add ``inc`` (N,) to the log-weights and normalise; returns log sum_i w_i exp(inc_i).
@@ -439,6 +466,8 @@ class ParticleFilter(FilterBase):
             self.x_post, self._post_src = self.x, self._src
         self.log_likelihood_total += self.log_likelihood
         self._kept_src = (self.particles, self.log_weights)
+        if self._history is not None:
+            self._record_history()
         if resample is None:
             resample = self._resample_due(z)
         if resample:
@@ -447,7 +476,37 @@ class ParticleFilter(FilterBase):
     def _ancestors(self, w: np.ndarray) -> np.ndarray:
         """The resampler's ancestor indices for normalised weights ``w`` (N,), checked: N
         integers in [0, N), else a ParameterError naming the resampler."""
-        return check_ancestors(self.resampler(w, self.rng), self.N, self._resampler_label)
+        idx = check_ancestors(self.resampler(w, self.rng), self.N, self._resampler_label)
+        if self._history is not None:  # the genealogy: compose with any earlier draw
+            self._parents = idx if self._parents is None else self._parents[idx]
+        return idx
+
+    # -- the particle history (opt-in, for the smoothers) ---------------------------------------
+    def keep_history(self) -> None:
+        """Record, from now on, every step's particles, log-weights and ancestors (the
+        genealogy) for the particle smoothers (docs/method.md#smoothers); call before the first
+        step. Costs M N (d_x + 2) numbers."""
+        if self.n != 0:
+            raise RuntimeError("keep_history() must be called before the first step")
+        self._history = {"particles": [], "log_weights": [], "ancestors": []}
+        self._parents = None
+
+    def _record_history(self) -> None:
+        h = self._history
+        h["particles"].append(np.array(self.particles, copy=True))
+        h["log_weights"].append(np.array(self.log_weights, copy=True))
+        parents = np.arange(self.N) if self._parents is None else self._parents
+        h["ancestors"].append(parents)
+        self._parents = None
+
+    def history(self) -> dict[str, np.ndarray]:
+        """The recorded steps n = 1..(current): ``particles`` (n, N, d_x) and normalised
+        ``log_weights`` (n, N) after each update, before resampling, and ``ancestors`` (n, N):
+        row k gives, for each particle of step k, the index of its parent among step k - 1's
+        particles (row 0: among the initial sample). See :meth:`keep_history`."""
+        if self._history is None:
+            raise RuntimeError("no history: call keep_history() before the first step")
+        return {k: np.array(v) for k, v in self._history.items()}
 
     def _resample(self) -> None:
         idx = self._ancestors(self._w)
@@ -483,6 +542,24 @@ class ParticleFilter(FilterBase):
             rec["move_acceptance"] = self.move_acceptance
         rec.update(self.diagnostics)
         return rec
+
+    def predictive_sample(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """After predict: the moved particles with the predictive weights (those of ``x_prior``,
+        times a proposal's log-weight, e.g. the guided barrier's Girsanov weight), particles of
+        weight 0 left out; None when no particle is left (docs/method.md#predictive-scores)."""
+        logw = self._prior_logw
+        if logw is None:
+            return None
+        if self._proposal_logw is not None:
+            with np.errstate(invalid="ignore"):
+                logw = logw + np.asarray(self._proposal_logw, dtype=float)
+            logw = np.where(np.isnan(logw), -np.inf, logw)
+            if not np.isfinite(logw).any():
+                return None
+            logw = log_normalise(logw)[0]
+        w = np.exp(logw)
+        keep = w > 0
+        return self.particles[keep], w[keep] / w[keep].sum()
 
     def _kept(self) -> dict[str, np.ndarray]:
         particles, logw = self._kept_src

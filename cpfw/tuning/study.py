@@ -534,7 +534,7 @@ def tune(
     n_target = tspec.trials if trials is None else trials
     if isinstance(n_target, bool) or not isinstance(n_target, int) or n_target < 0:
         raise ParameterError("trials", f"must be an integer >= 0, got {n_target!r}")
-    ensure_plugins(tspec.spec.plugins)
+    ensure_plugins(tspec.spec.plugins, tspec.spec.import_path())
     from ..harness import validate
 
     validate(tspec.trial_spec(tspec.baseline_values()))
