@@ -1,6 +1,6 @@
 """Lorenz-63 in DAPPER's sakov2012 setting: the regularised PF and the centred EnKF against DAPPER's table.
 
-    python benchmarks/bench_sakov2012.py [--seeds 8] [--n-obs 1000] [--fast]
+    python benchmarks/bench_sakov2012.py [--seeds 8] [--n-obs 1000] [--only EnKF] [--fast]
 
 The setting of DAPPER's ``mods/Lorenz63/sakov2012.py`` (Sakov, Oliver & Bertino 2012, Table 1):
 sigma = 10, rho = 28, beta = 8/3, no model noise, deterministic RK4 with dt = 0.01, an observation
@@ -149,9 +149,11 @@ def main(argv=None) -> dict[str, dict[str, float]]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=8)
     ap.add_argument("--n-obs", type=int, default=1000)
+    ap.add_argument("--only", default="", help="run only the rows whose label starts with this")
     ap.add_argument("--fast", action="store_true", help="one seed, 200 observations, three rows")
     a = ap.parse_args(argv)
     rows, seeds, n_obs = (FAST_ROWS, 1, 200) if a.fast else (tuple(ROWS), a.seeds, a.n_obs)
+    rows = tuple(r for r in rows if r.startswith(a.only))
     res = run(rows, seeds, n_obs)
     print(f"sakov2012 Lorenz-63: {seeds} seed(s) x {n_obs} observations, burn-in t <= {BURN_IN}")
     print(f"CPU: {cpu_name()}")
