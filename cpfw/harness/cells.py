@@ -184,6 +184,16 @@ def _nonfinite_reason(out: xr.Dataset, nmse: float) -> str:
     return f"non-finite estimates: {where}; {n_failed} steps marked failed by the filter"
 
 
+def _divergence(spec: Spec, model, data: xr.Dataset, out: xr.Dataset) -> str:
+    """Why finite estimates diverged (:mod:`cpfw.harness.divergence`), "" when they did not."""
+    from .divergence import divergence_reason, sane_bound
+
+    user = spec.output.get("divergence_bound")
+    truth = data["truth"].values if "truth" in data else None
+    bound = sane_bound(model, data["y"].values, truth, user)
+    return divergence_reason(out["mean"].values, model.times[1:], bound, user is not None)
+
+
 def _takes_step_callback(filt: Any) -> bool:
     """Whether ``filt.batch_filter`` accepts ``step_callback=`` (FilterBase does; a plugin may not)."""
     import inspect
@@ -303,7 +313,7 @@ def _truth_cell(spec: Spec, key: CellKey, model, data: xr.Dataset, compile_time:
     # which cost a small cell more than its filtering (issue 23)
     nmse_value = float(nmse(out["mean"], data["truth"]))
     ess = out["ess"].values if "ess" in out else np.full(times.size, np.nan)
-    reason = _nonfinite_reason(out, nmse_value)
+    reason = _nonfinite_reason(out, nmse_value) or _divergence(spec, model, data, out)
     scores = collector.dataset()  # crps, crps_time, coverage, rank_hist
     variables: dict[str, Any] = {
         "nmse": nmse_value,
