@@ -3,10 +3,10 @@
 A filter whose estimates run off to 1e236 without overflowing completes every step, and its NMSE
 is a finite number: without this check the cell counts as a success and a plot's axis spans
 hundreds of decades. A cell is therefore failed when its filter mean leaves the sane range
-|x_j| <= B at some observation time, with B the spec's ``[output] divergence_bound`` or, by
-default,
+``abs(x_j) <= B`` at some observation time, with B the spec's ``[output] divergence_bound`` or, by
+default::
 
-    B = 1000 max(1, max_j |m0_j| + 3 max_j s0_j, max |y|, max |X|)
+    B = 1000 max(1, max_j abs(m0_j) + 3 max_j s0_j, max abs(y), max abs(X))
 
 from the prior's centre m0 and standard deviation s0, the observations y and (simulated data)
 the truth X: an estimate a thousand times beyond everything the model and the data say is no
@@ -33,7 +33,8 @@ def _max_abs(a: Any) -> float:
 
 
 def sane_bound(model: Any, y: Any, truth: Any = None, user: float | None = None) -> float:
-    """The bound B on |mean| (see the module docstring); ``user`` (a positive number) wins."""
+    """The bound B on ``abs(mean)`` (see the module docstring); ``user`` (a positive number)
+    wins."""
     if user is not None:
         return float(user)
     m0 = getattr(model, "prior_mean", None)
@@ -46,7 +47,7 @@ def sane_bound(model: Any, y: Any, truth: Any = None, user: float | None = None)
 
 
 def divergence_reason(mean: np.ndarray, times: np.ndarray, bound: float, user: bool) -> str:
-    """Why the estimates ``mean`` (M, d_x) diverged ("" when |mean| <= ``bound`` throughout)."""
+    """Why the estimates ``mean`` (M, d_x) diverged ("" when ``abs(mean) <= bound`` throughout)."""
     with np.errstate(invalid="ignore"):
         big = np.abs(np.asarray(mean, dtype=float)) > bound
     bad = big.any(axis=1)
