@@ -1,0 +1,29 @@
+"""The issue-23 benchmarks run in a small configuration and print their ratios."""
+
+import importlib.util
+from pathlib import Path
+
+BENCH = Path(__file__).parents[2] / "benchmarks"
+
+
+def load(name):
+    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_bench_user_drift_runs_small(capsys):
+    res = load("bench_user_drift").main(
+        ["--d-x", "8", "--N", "10", "--cycles", "1", "--rounds", "1"]
+    )
+    assert res["built-in lorenz96"] == 1.0
+    assert all(r > 0 for r in res.values()) and len(res) == 3
+    assert "CPU / built-in" in capsys.readouterr().out
+
+
+def test_bench_cells_runs_small(capsys):
+    res = load("bench_cells").main(["--cells", "3", "--executors", "serial"])
+    wall, cpu = res["times"]["serial"]
+    assert wall > 0 and cpu > 0 and res["filtering_cpu"] > 0
+    assert "the harness costs" in capsys.readouterr().out
