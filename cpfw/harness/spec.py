@@ -48,6 +48,8 @@ TOML layout::
     tol.cpf = [0.0052, 0.0051, 0.0066]
     [tune]                              # optional: what ``cpfw tune`` tunes (cpfw.tuning)
     filter = "CPF"
+    [infer]                             # optional: what ``cpfw infer`` infers (cpfw.inference)
+    filter = "PF"
 
 Errors (unknown keys, wrong types, empty sweeps, conflicting sweeps) are :class:`SpecError`, a
 :class:`cpfw.errors.ParameterError` whose parameter is the dotted key (``filters.CPF.N``) and
@@ -85,10 +87,11 @@ TOP_KEYS = (
     "plot",
     "expected",
     "tune",
+    "infer",
     "base_dir",
     "data",
 )
-OUTPUT_KEYS = ("keep", "particle_times")
+OUTPUT_KEYS = ("keep", "particle_times", "divergence_bound")
 PLOT_KEYS = ("nmse_vs", "rmse_at", "kde")
 KDE_KEYS = ("run", "n", "components", "component_base", "point")
 RESERVED_DIMS = ("filter", "run", "time", "state", "obs", "particle", "kept_time")
@@ -199,6 +202,8 @@ class Spec:
         The scores a run must give (:mod:`cpfw.harness.expected`); does not enter the spec hash.
     tune : dict
         What ``cpfw tune`` tunes (checked by :mod:`cpfw.tuning.study`); not in the spec hash.
+    infer : dict
+        What ``cpfw infer`` infers (checked by :mod:`cpfw.inference.spec`); not in the spec hash.
     base_dir : str, optional
         The directory put on ``sys.path`` before the ``plugins`` and ``"module:attribute"``
         references are imported, and against which a relative ``[data] file`` is read (a TOML
@@ -220,6 +225,7 @@ class Spec:
     plot: dict = field(default_factory=dict)
     expected: dict = field(default_factory=dict)
     tune: dict = field(default_factory=dict)
+    infer: dict = field(default_factory=dict)
     base_dir: str | None = None
     data: dict = field(default_factory=dict)
     source: str | None = field(default=None, repr=False, compare=False)
@@ -365,6 +371,16 @@ class Spec:
         for key in self.output:
             if key not in OUTPUT_KEYS:
                 raise self._err(("output", key), f"unknown key; accepted: {', '.join(OUTPUT_KEYS)}")
+        bound = self.output.get("divergence_bound")
+        if bound is not None and (
+            isinstance(bound, bool)
+            or not isinstance(bound, int | float)
+            or not 0 < bound < float("inf")
+        ):
+            raise self._err(
+                ("output", "divergence_bound"),
+                f"must be a positive number (the largest sane |estimate|), got {bound!r}",
+            )
         keep = self.output.setdefault("keep", "estimates")
         if keep not in KEEP_CHOICES:
             raise self._err(
@@ -395,6 +411,7 @@ class Spec:
                         ("plot", "kde", key), f"unknown key; accepted: {', '.join(KDE_KEYS)}"
                     )
         self.tune = self._table(("tune",), self.tune)
+        self.infer = self._table(("infer",), self.infer)
         self._validate_data()
         self._sweeps = self._collect_sweeps()
         if "nmse_vs" in self.plot and self.plot["nmse_vs"] not in self.dims:
@@ -644,6 +661,8 @@ class Spec:
         }
         if self.tune:
             d["tune"] = copy.deepcopy(self.tune)
+        if self.infer:
+            d["infer"] = copy.deepcopy(self.infer)
         if self.base_dir is not None:
             d["base_dir"] = self.base_dir
         if self.data:
@@ -655,11 +674,12 @@ class Spec:
         return json.dumps(self.to_dict())
 
     def numbers_dict(self) -> dict:
-        """The parts that decide the numbers (no title, no plot or tune table, no base_dir)."""
+        """The parts that decide the numbers (no title, no plot, tune or infer table, no base_dir)."""
         d = self.to_dict()
         d.pop("title")
         d.pop("plot")
         d.pop("tune", None)
+        d.pop("infer", None)
         d.pop("base_dir", None)
         if "data" in d:  # the file's content (sha256) decides the numbers, not its path
             d["data"] = {k: v for k, v in d["data"].items() if k != "file"}
