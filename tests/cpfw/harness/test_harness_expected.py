@@ -167,8 +167,8 @@ def reduced_quick_text(mu: float = 50.0) -> str:
     text = text.split(NEW_BLOCK_COMMENT)[0].rstrip("\n") + "\n"
     for old, new in [
         ("d_x = [20, 40, 60, 80]", "d_x = [40]"),
-        ("n_obs = 100", "n_obs = 30"),
-        ("n_runs = 4", "n_runs = 3"),
+        ("n_obs = 50", "n_obs = 30"),
+        ("n_runs = 8", "n_runs = 3"),
         ("mu = 50.0", f"mu = {mu!r}"),
     ]:
         assert old in text
