@@ -7,6 +7,7 @@
     cpfw plot DIR
     cpfw reproduce erdogan2026 [--quick] [--out DIR] [--executor ...] [--quiet]
                                [--check | --update-expected [--from DIR]]
+    cpfw reproduce lorenz96-benchmark [--quick] (the same options)
 
 ``run`` and ``reproduce`` exit with status 1 when some cells failed (their tracebacks are in the
 cell files and in the ``error`` variable of results.nc), 0 otherwise; the other statuses are those
@@ -201,11 +202,20 @@ def _cmd_reproduce(args) -> int:
     if args.from_dir is not None:
         return _update_from_dir(args, checked)
     res = reproduce(args.experiment, quick=args.quick, out=args.out, **kw)
-    failed = int(res["fig1"]["failed"].sum()) + int(res["fig2"]["failed"].sum())
-    for line in _nmse_table(res["fig1"]):
-        print(line)
+    tags = [k for k in res if k not in ("out", "pngs")]
+    failed = sum(int(res[t]["failed"].sum()) for t in tags)
+    if args.experiment == "lorenz96-benchmark":  # NMSE / CRPS / 90 % coverage per case
+        from .benchmark import summary_table
+
+        for t in tags:
+            print(f"{t}: NMSE / CRPS / coverage of the 90 % interval (means over the runs)")
+            for line in summary_table(res[t]):
+                print(line)
+    else:
+        for line in _nmse_table(res[tags[0]]):
+            print(line)
     out = res["out"]
-    print(f"results: {out / 'fig1' / 'results.nc'}, {out / 'fig2' / 'results.nc'}")
+    print("results: " + ", ".join(str(out / t / "results.nc") for t in tags))
     for p in res["pngs"]:
         print(f"wrote {p}")
     status = 0

@@ -16,6 +16,11 @@ Output layout (``out``)::
     out/fig2_posteriors.png
 
 ``cpfw.load(out)`` gives both experiments as an ``xarray.DataTree`` (groups ``fig1``, ``fig2``).
+
+``lorenz96-benchmark`` (:mod:`cpfw.harness.benchmark`): the paper's Lorenz-96 setting at d_x = 40,
+100, 400 with the bootstrap PF, the CPF, the LETKF, the local PF and the localised CPF, with
+Gaussian (``out/gaussian/``) and Student-t (``out/studentt/``) observation noise, and
+``out/benchmark.png``, NMSE and 90 % coverage against d_x (docs/reproducing.md#lorenz96-benchmark).
 """
 
 from __future__ import annotations
@@ -31,7 +36,10 @@ from ..errors import ParameterError
 
 __all__ = ["EXPERIMENTS", "spec_path", "reproduce", "plot_dir", "plot_any"]
 
-EXPERIMENTS = {"erdogan2026": ("erdogan2026_fig1", "erdogan2026_fig2")}
+EXPERIMENTS = {
+    "erdogan2026": ("erdogan2026_fig1", "erdogan2026_fig2"),
+    "lorenz96-benchmark": ("lorenz96_benchmark_gaussian", "lorenz96_benchmark_studentt"),
+}
 
 
 def spec_path(name: str) -> Path:
@@ -160,7 +168,8 @@ def reproduce(
 ) -> dict[str, Any]:
     """Run a shipped experiment and draw its figures.
 
-    Returns ``{"fig1": Dataset, "fig2": Dataset, "pngs": [paths], "out": Path}``.
+    Returns ``{tag: Dataset, ..., "pngs": [paths], "out": Path}``, one tag per spec of the
+    experiment (the last part of its name: ``fig1``, ``fig2`` for erdogan2026).
     """
     from . import compare
 
@@ -176,4 +185,9 @@ def reproduce(
         ds: xr.Dataset = compare(spec, out=out / tag, executor=executor, **kwargs)
         results[tag] = ds
         results["pngs"] += plot_dir(out / tag, prefix=tag)
+    if name == "lorenz96-benchmark":
+        from .benchmark import summary_figure
+
+        tags = [stem.rsplit("_", 1)[1] for stem in EXPERIMENTS[name]]
+        results["pngs"].append(summary_figure({t: results[t] for t in tags}, out / "benchmark.png"))
     return results

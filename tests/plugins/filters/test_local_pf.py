@@ -218,3 +218,17 @@ def test_resampler_uniforms_are_the_resamplers_draws():
         u = resampler_uniforms(name, 15, np.random.default_rng(3))
         anc = np.searchsorted(c / c[-1], u, side="right")
         np.testing.assert_array_equal(anc, fn(w, np.random.default_rng(3)))
+
+
+def test_an_unresolvable_observation_fails_the_step_and_is_not_assimilated():
+    m = l96()
+    f = cpfw.make_filter("lpf", m, N=10, rng=0, threads=1)
+    y = cpfw.simulate(m, rng=1)["y"].values[1:]
+    f.predict(y[0])
+    prior = f.x_prior.copy()
+    f.update(np.full(m.d_y, 1e200))  # every local weight overflows
+    assert f.failed and f.n_failed == 1 and f.ess == 0.0 and not f.resampled
+    np.testing.assert_array_equal(f.x, prior)
+    f.predict(y[1])
+    f.update(y[1])  # the next observation is assimilated again
+    assert not f.failed and f.resampled and np.all(np.isfinite(f.x))
