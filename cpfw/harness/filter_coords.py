@@ -13,7 +13,8 @@ each label is, so results can be selected and grouped by it (docs/architecture.m
 - ``N``: particles or members (the factory's default when the spec does not give it); left out
   when ``N`` is itself a sweep dim (then the dim says it);
 - ``kernel``: the SDE scheme: the filter's ``kernel``, else the model's ``scheme`` (its default
-  when not given).
+  when not given; for a model plugin without a ``scheme`` parameter the class attribute
+  ``scheme`` of its factory, else ``"model default"``: never the string ``"None"``).
 
 A parameter that is swept for one filter but not for another is shown as ``"swept"``.
 """
@@ -48,6 +49,17 @@ def _default(kind: str, name: str, param: str) -> Any:
     return p.default
 
 
+def _class_scheme(name: str) -> str:
+    """The ``scheme`` class attribute of model plugin ``name``'s factory, or "model default"."""
+    from ..registry import get_registry
+
+    try:
+        scheme = getattr(get_registry().get("models", name).factory, "scheme", None)
+    except Exception:  # unknown plugin: the scheme is not known
+        scheme = None
+    return scheme if isinstance(scheme, str) and scheme else "model default"
+
+
 def _constraint_name(cfg: dict) -> str:
     """The name the label's constraint records in outputs (``barrier_proposal`` for the guided
     barrier), else the plugin name (e.g. when a parameter is swept and the build is refused)."""
@@ -71,6 +83,8 @@ def filter_coords(spec: Any) -> dict[str, tuple[str, np.ndarray, dict]]:
     model_scheme = spec.model.get("scheme")
     if model_scheme is None:
         model_scheme = _default("models", spec.model["name"], "scheme")
+    if not isinstance(model_scheme, str):
+        model_scheme = _class_scheme(spec.model["name"])
     for label in labels:
         cfg = spec.filters[label]
         plugin.append(str(cfg["filter"]))

@@ -46,7 +46,7 @@ TOML layout::
     tol.pf = [0.051, 0.055, 0.056]
     nmse.cpf = [0.086, 0.086, 0.1]
     tol.cpf = [0.0052, 0.0051, 0.0066]
-    [tune]                              # optional: what ``cpfw tune`` tunes (cpfw.harness.tuning)
+    [tune]                              # optional: what ``cpfw tune`` tunes (cpfw.tuning)
     filter = "CPF"
 
 Errors (unknown keys, wrong types, empty sweeps, conflicting sweeps) are :class:`SpecError`, a
@@ -85,6 +85,8 @@ TOP_KEYS = (
     "plot",
     "expected",
     "tune",
+    "base_dir",
+    "data",
 )
 OUTPUT_KEYS = ("keep", "particle_times")
 PLOT_KEYS = ("nmse_vs", "rmse_at", "kde")
@@ -196,7 +198,16 @@ class Spec:
     expected : dict
         The scores a run must give (:mod:`cpfw.harness.expected`); does not enter the spec hash.
     tune : dict
-        What ``cpfw tune`` tunes (checked by :mod:`cpfw.harness.tuning`); not in the spec hash.
+        What ``cpfw tune`` tunes (checked by :mod:`cpfw.tuning.study`); not in the spec hash.
+    base_dir : str, optional
+        The directory put on ``sys.path`` before the ``plugins`` and ``"module:attribute"``
+        references are imported, and against which a relative ``[data] file`` is read (a TOML
+        spec: its own directory unless it says otherwise; docs/user-guide.md#spec-references).
+        Not in the spec hash.
+    data : dict
+        Observations from a file instead of simulated data (:mod:`cpfw.harness.observed`):
+        ``file``, optional ``time``, ``columns``, ``variable``, ``format``; the file's SHA-256 is
+        recorded as ``sha256`` and enters the spec hash (its path does not).
     """
 
     model: dict
@@ -209,6 +220,8 @@ class Spec:
     plot: dict = field(default_factory=dict)
     expected: dict = field(default_factory=dict)
     tune: dict = field(default_factory=dict)
+    base_dir: str | None = None
+    data: dict = field(default_factory=dict)
     source: str | None = field(default=None, repr=False, compare=False)
     _locator: _Locator | None = field(default=None, repr=False, compare=False)
 
@@ -231,6 +244,11 @@ class Spec:
             if key not in d:
                 raise loc.error((key,), f"the [{key}] table is required")
         kw = {k: copy.deepcopy(d[k]) for k in TOP_KEYS if k in d}
+        if source is not None and text is not None:  # a spec file: paths relative to its folder
+            folder = Path(source).resolve().parent
+            base = kw.get("base_dir")
+            if base is None or (isinstance(base, str) and base and not Path(base).is_absolute()):
+                kw["base_dir"] = str((folder / (base or ".")).resolve())
         return cls(**kw, source=source, _locator=loc)
 
     @classmethod
@@ -304,6 +322,8 @@ class Spec:
             isinstance(p, str) and p for p in self.plugins
         ):
             raise self._err(("plugins",), f"expected a list of module names, got {self.plugins!r}")
+        if self.base_dir is not None:
+            self.base_dir = str(self._str(("base_dir",), self.base_dir))
         self.model = self._table(("model",), self.model)
         if "name" not in self.model:
             raise self._err(("model", "name"), 'the model needs a name, e.g. name = "lorenz96"')
@@ -375,6 +395,7 @@ class Spec:
                         ("plot", "kde", key), f"unknown key; accepted: {', '.join(KDE_KEYS)}"
                     )
         self.tune = self._table(("tune",), self.tune)
+        self._validate_data()
         self._sweeps = self._collect_sweeps()
         if "nmse_vs" in self.plot and self.plot["nmse_vs"] not in self.dims:
             raise self._err(
@@ -384,6 +405,34 @@ class Spec:
         from .expected import validate_expected
 
         self.expected = validate_expected(self, self.expected)
+
+    def _validate_data(self) -> None:
+        """The [data] table: keys and types; the file's SHA-256 recorded when not given."""
+        from .observed import DATA_KEYS, data_path
+
+        self.data = self._table(("data",), self.data)
+        if not self.data:
+            return
+        for key in self.data:
+            if key not in DATA_KEYS:
+                raise self._err(("data", key), f"unknown key; accepted: {', '.join(DATA_KEYS)}")
+        if "file" not in self.data:
+            raise self._err(("data", "file"), 'the [data] table needs file = "<path>"')
+        for key in ("file", "time", "variable", "format", "sha256"):
+            if key in self.data:
+                self._str(("data", key), self.data[key])
+        cols = self.data.get("columns")
+        if cols is not None and not (
+            isinstance(cols, list) and cols and all(isinstance(c, str) and c for c in cols)
+        ):
+            raise self._err(("data", "columns"), f"expected a list of column names, got {cols!r}")
+        if "sha256" not in self.data:
+            from ..observations_io import file_sha256
+
+            path = data_path(self)
+            if not path.is_file():
+                raise self._err(("data", "file"), f"{path}: no such file")
+            self.data["sha256"] = file_sha256(path)
 
     def _collect_sweeps(self) -> dict[str, Sweep]:
         sweeps: dict[str, Sweep] = {}
@@ -546,6 +595,34 @@ class Spec:
                     f"{', '.join(accepted)}",
                 )
 
+    def references(self) -> list[tuple[tuple[str, ...], str]]:
+        """Every ``"module:attribute"`` string among the parameters (sweep values included), with
+        its dotted key path (docs/user-guide.md#spec-references)."""
+        from ..references import is_reference
+
+        found: list[tuple[tuple[str, ...], str]] = []
+
+        def scan(path: tuple[str, ...], value: Any) -> None:
+            for v in value if isinstance(value, list) else [value]:
+                if is_reference(v):
+                    found.append((path, v))
+
+        for key, value in self.model.items():
+            if key != "name":
+                scan(("model", key), value)
+        for label, cfg in self.filters.items():
+            for key, value in cfg.items():
+                if key == "constraint_params":
+                    for k, v in value.items():
+                        scan(("filters", label, key, k), v)
+                elif key not in ("filter", "constraint"):
+                    scan(("filters", label, key), value)
+        return found
+
+    def import_path(self) -> str | None:
+        """The directory to put on ``sys.path`` for this spec's code (None: it names no code)."""
+        return self.base_dir if (self.plugins or self.references()) else None
+
     def locate(self, path: tuple[str, ...]) -> str:
         """ "(file, line N)" for a dotted key path."""
         return self._locator.where(path)
@@ -567,6 +644,10 @@ class Spec:
         }
         if self.tune:
             d["tune"] = copy.deepcopy(self.tune)
+        if self.base_dir is not None:
+            d["base_dir"] = self.base_dir
+        if self.data:
+            d["data"] = copy.deepcopy(self.data)
         return to_jsonable(d)
 
     def to_json(self) -> str:
@@ -574,11 +655,14 @@ class Spec:
         return json.dumps(self.to_dict())
 
     def numbers_dict(self) -> dict:
-        """The parts that decide the numbers (no title, no plot or tune table)."""
+        """The parts that decide the numbers (no title, no plot or tune table, no base_dir)."""
         d = self.to_dict()
         d.pop("title")
         d.pop("plot")
         d.pop("tune", None)
+        d.pop("base_dir", None)
+        if "data" in d:  # the file's content (sha256) decides the numbers, not its path
+            d["data"] = {k: v for k, v in d["data"].items() if k != "file"}
         return d
 
     @property
