@@ -358,6 +358,14 @@ class LocalPF(ParticleFilter):
         self._kept_src = (out, self.log_weights)
         self.resampled = True
 
+    def keep_history(self) -> None:
+        """Refused: a local particle filter has no genealogy (each component of a particle has its
+        own ancestor), so the particle smoothers cannot run on it."""
+        raise RuntimeError(
+            "a local particle filter has no genealogy (each component of a particle has its own "
+            "ancestor): the particle smoothers need a global filter such as bootstrap"
+        )
+
     def _no_analysis(self, z: np.ndarray | None) -> None:
         """A step without observation, or a failed one: the predicted particles and estimates."""
         self._finish_update(z, resample=False)

@@ -161,6 +161,8 @@ def test_local_radius_differs_from_global_and_is_thread_invariant():
     assert np.all(np.isnan(a["log_likelihood"]))
     assert cpfw.make_filter("lpf", m).estimates_log_likelihood is False
     assert cpfw.make_filter("local_constrained", m).estimates_log_likelihood is False
+    with pytest.raises(RuntimeError, match="genealogy"):
+        cpfw.make_filter("lpf", m).keep_history()
 
 
 @pytest.mark.parametrize("noise", ["gaussian", "student_t"])
