@@ -84,10 +84,11 @@ def assert_honest(out) -> np.ndarray:
         axis=1
     )
     assert np.all(failed[~finite] == 1), "a non-finite estimate reported as a success"
-    ll = out["log_likelihood"].values
+    name = out.attrs["log_likelihood_name"]  # log_evidence_constrained for the CPF
+    ll = out[name].values
     assert np.all(np.isneginf(ll[failed == 1]))
     assert np.all(np.isfinite(ll[failed == 0]))
-    total = out.attrs["log_likelihood_total"]
+    total = out.attrs[f"{name}_total"]
     assert np.isneginf(total) if failed.any() else np.isfinite(total)
     assert out.attrs["n_failed"] == failed.sum()
     if out.attrs["label"] in GAUSSIAN:
@@ -161,13 +162,17 @@ def test_huge_inflation_fails_every_analysis_and_keeps_the_forecast(case, label)
 
 
 def _barrier_params(label):
+    # the explicit step (tame = False): the default tames mu = 1e6 into a stable step
+    # (docs/method.md#barrier-step), and this scenario is the step that overshoots
     if label == "constrained":
-        return {"mu": 1e6}
+        return {"mu": 1e6, "tame": False}
     if label == "rejection":
         return {
-            "constraint": cpfw.make_constraint("rejection", on_cap="barrier", mu=1e6, max_tries=5)
+            "constraint": cpfw.make_constraint(
+                "rejection", on_cap="barrier", mu=1e6, max_tries=5, tame=False
+            )
         }
-    return {"constraint": cpfw.make_constraint("barrier", mu=1e6)}
+    return {"constraint": cpfw.make_constraint("barrier", mu=1e6, tame=False)}
 
 
 @pytest.mark.parametrize("label", [*TAKES_CONSTRAINT, "constrained", "rejection"])
