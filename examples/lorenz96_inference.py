@@ -91,7 +91,8 @@ def figure(idata, runs, path: Path) -> Path:
 
 
 def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[1])
+    doc = (__doc__ or "").split("\n\n")  # sphinx-gallery runs the code without the docstring
+    p = argparse.ArgumentParser(description=doc[1] if len(doc) > 1 else None)
     p.add_argument("--fast", action="store_true", help="the tests' small setting")
     p.add_argument("--out", default="lorenz96_inference", help="output directory")
     p.add_argument("--workers", type=int, default=2, help="processes for the chains")
