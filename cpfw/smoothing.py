@@ -108,8 +108,10 @@ class SmootherBase:
             "draws": (("draw", "time", "state"), draws),
             "filter_mean": (("time", "state"), out["mean"].values),
             "filter_var": (("time", "state"), out["var"].values),
-            "log_likelihood": (("time",), out["log_likelihood"].values),
         }
+        # the filter's own name: log_evidence_constrained for a constrained filter (issue 19)
+        ll_name = out.attrs.get("log_likelihood_name", "log_likelihood")
+        data[ll_name] = (("time",), out[ll_name].values)
         if "failed" in out:
             data["failed"] = (("time",), out["failed"].values)
         ds = xr.Dataset(
@@ -130,7 +132,8 @@ class SmootherBase:
                 "model": {"name": model.name, "params": model.params},
             },
         )
-        for key in ("log_likelihood_total", "estimates_log_likelihood", "log_likelihood_target"):
+        keys = ("estimates_log_likelihood", "log_likelihood_target", "log_likelihood_name")
+        for key in (f"{ll_name}_total", *keys):
             if key in out.attrs:
                 ds.attrs[key] = out.attrs[key]
         if "n_failed" in out.attrs:

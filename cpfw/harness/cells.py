@@ -184,6 +184,16 @@ def _nonfinite_reason(out: xr.Dataset, nmse: float) -> str:
     return f"non-finite estimates: {where}; {n_failed} steps marked failed by the filter"
 
 
+def _divergence(spec: Spec, model, data: xr.Dataset, out: xr.Dataset) -> str:
+    """Why finite estimates diverged (:mod:`cpfw.harness.divergence`), "" when they did not."""
+    from .divergence import divergence_reason, sane_bound
+
+    user = spec.output.get("divergence_bound")
+    truth = data["truth"].values if "truth" in data else None
+    bound = sane_bound(model, data["y"].values, truth, user)
+    return divergence_reason(out["mean"].values, model.times[1:], bound, user is not None)
+
+
 def _takes_step_callback(filt: Any) -> bool:
     """Whether ``filt.batch_filter`` accepts ``step_callback=`` (FilterBase does; a plugin may not)."""
     import inspect
@@ -210,7 +220,9 @@ def run_cell(spec_json: str, key: CellKey, threads: int = 1) -> xr.Dataset:
     ``crps_time``, ``coverage`` over ``level``, ``rank_hist`` over ``pit_bin``; scoring time is
     not in ``runtime``), ``log_likelihood`` (the filter's log marginal likelihood estimate),
     ``estimates_log_likelihood`` (1 when that number estimates log p(y_1:M) of the model, 0 when
-    it does not, docs/method.md#what-the-log-likelihood-estimates), and
+    it does not, docs/method.md#what-the-log-likelihood-estimates), ``log_evidence_constrained``
+    (a constrained filter's log evidence of its constrained model; ``log_likelihood`` is then
+    NaN), and
     with ``keep`` = "estimates"/"particles" the ``mean``, ``var`` and ``truth`` (time, state),
     plus ``particles``/``log_weights`` and ``truth_kept`` at the kept times.
     """
@@ -301,7 +313,7 @@ def _truth_cell(spec: Spec, key: CellKey, model, data: xr.Dataset, compile_time:
     # which cost a small cell more than its filtering (issue 23)
     nmse_value = float(nmse(out["mean"], data["truth"]))
     ess = out["ess"].values if "ess" in out else np.full(times.size, np.nan)
-    reason = _nonfinite_reason(out, nmse_value)
+    reason = _nonfinite_reason(out, nmse_value) or _divergence(spec, model, data, out)
     scores = collector.dataset()  # crps, crps_time, coverage, rank_hist
     variables: dict[str, Any] = {
         "nmse": nmse_value,
@@ -312,7 +324,10 @@ def _truth_cell(spec: Spec, key: CellKey, model, data: xr.Dataset, compile_time:
         "failed": np.int8(bool(reason)),
         "error": reason,
         **{name: (v.dims, v.values) for name, v in scores.data_vars.items()},
+        # NaN for a filter whose number is not about log p(y) of the model: the CPF records its
+        # constrained model's evidence instead (docs/method.md#what-the-log-likelihood-estimates)
         "log_likelihood": float(out.attrs.get("log_likelihood_total", np.nan)),
+        "log_evidence_constrained": float(out.attrs.get("log_evidence_constrained_total", np.nan)),
         # whether that number estimates log p(y_1:M) of the model (a filter that does not say: no)
         "estimates_log_likelihood": np.int8(int(out.attrs.get("estimates_log_likelihood", 0))),
         "compile_time": compile_time,

@@ -155,10 +155,16 @@ def observed_cell(spec: Any, key: Any, model: Any, data: xr.Dataset, compile_tim
             f"non-finite estimates: the filter mean is not finite at {int(bad.sum())} of "
             f"{bad.size} observation times, first at t = {times[first]:g} (observation {first + 1})"
         )
+    if not reason:
+        from .cells import _divergence
+
+        reason = _divergence(spec, model, data, out)
     ds["failed"] = np.int8(bool(reason))
     ds["error"] = reason
     proper = bool(int(out.attrs.get("estimates_log_likelihood", 0)))
-    ll = np.asarray(out["log_likelihood"].values, dtype=float)
+    # the CPF records log_evidence_constrained, not log_likelihood (issue 19)
+    name = out.attrs.get("log_likelihood_name", "log_likelihood")
+    ll = np.asarray(out[name].values if name in out else np.full(times.size, np.nan), dtype=float)
     observed = np.isfinite(y).any(axis=1)
     ll_time = np.where(observed, ll, np.nan) if proper else np.full(times.size, np.nan)
     ds["pred_log_density_time"] = ("time", ll_time)
