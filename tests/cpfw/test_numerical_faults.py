@@ -163,16 +163,19 @@ def test_huge_inflation_fails_every_analysis_and_keeps_the_forecast(case, label)
 
 def _barrier_params(label):
     # the explicit step (tame = False): the default tames mu = 1e6 into a stable step
-    # (docs/method.md#barrier-step), and this scenario is the step that overshoots
+    # (docs/method.md#barrier-step), and this scenario is the step that overshoots. A tight set
+    # (p = 2) makes the barrier act: at the default p = 8 whether any particle leaves C_n (and so
+    # meets the barrier at all) depends on the draws; the APF's particles, chosen by their
+    # first-stage weights, stayed inside with the stream-drawn prior and nothing overshot.
     if label == "constrained":
-        return {"mu": 1e6, "tame": False}
+        return {"mu": 1e6, "tame": False, "p": 2.0}
     if label == "rejection":
         return {
             "constraint": cpfw.make_constraint(
-                "rejection", on_cap="barrier", mu=1e6, max_tries=5, tame=False
+                "rejection", on_cap="barrier", mu=1e6, max_tries=5, tame=False, p=2.0
             )
         }
-    return {"constraint": cpfw.make_constraint("barrier", mu=1e6, tame=False)}
+    return {"constraint": cpfw.make_constraint("barrier", mu=1e6, tame=False, p=2.0)}
 
 
 @pytest.mark.parametrize("label", [*TAKES_CONSTRAINT, "constrained", "rejection"])
