@@ -28,6 +28,7 @@ from ..errors import ParameterError, StorageWarning
 from ..threads import check_threads
 from .cells import CellKey, cell_cost, ensure_plugins, make_data, make_filter_for
 from .executors import EXECUTORS, run_cells
+from .integrity import seal
 from .lock import DirLock
 from .progress import Progress
 from .provenance import code_provenance, provenance_attrs
@@ -43,6 +44,7 @@ from .store import (
     read_cell,
     read_dir_spec,
     write_atomic,
+    write_cell,
 )
 from .tree import load, load_estimates
 
@@ -250,7 +252,7 @@ def compare(
                 threads=threads,
             ):
                 if outdir is not None:
-                    write_atomic(cell_path(outdir, spec, key), ds)
+                    write_cell(cell_path(outdir, spec, key), ds)
                 cells[key] = ds[[v for v in METRICS if v in ds]]
                 computed += 1
                 failed += int(ds["failed"])
@@ -262,6 +264,7 @@ def compare(
             provenance_attrs(executor, _workers_used(executor, max_workers, todo), threads)
         )
         results.attrs.update(code_provenance(spec))
+        results = seal(results)  # checksums, checked by every reader (docs/architecture.md#storage)
         if outdir is not None:
             write_atomic(outdir / "results.nc", results)
     last_summary.clear()

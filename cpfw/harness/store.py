@@ -32,6 +32,7 @@ from ..errors import CpfwError, ParameterError, StorageError
 from ..results import cf_attrs
 from .cells import CellKey
 from .filter_coords import filter_coords
+from .integrity import seal, verify
 from .observed import PREDICTIVE, PREDICTIVE_TIME, add_predictive, data_attrs
 from .scoring import SCORES, add_scores
 from .spec import Spec
@@ -43,6 +44,8 @@ __all__ = [
     "cell_stem",
     "read_cell",
     "write_atomic",
+    "write_cell",
+    "verify_results",
     "assemble",
     "load",
     "open_cell",
@@ -96,12 +99,38 @@ def read_dir_spec(out: str | Path) -> Spec:
         raise ParameterError("out", f"{out} is not an experiment directory (no spec.json)")
     stored = _read_spec_doc(path)
     try:
-        return Spec.from_dict(stored["spec"], source=str(path))
+        spec = Spec.from_dict(stored["spec"], source=str(path))
     except ParameterError as exc:
         raise StorageError(
             f"{path} holds an invalid spec ({exc}): restore it, or rerun the experiment into a "
             "new --out"
         ) from exc
+    if spec.hash != stored.get("hash"):
+        raise StorageError(
+            f"{path} was changed: its spec hashes to {spec.hash[:12]}, it records "
+            f"{str(stored.get('hash'))[:12]}; restore it, or rerun the experiment into a new --out"
+        )
+    return spec
+
+
+def verify_results(results: Path, ds: xr.Dataset) -> None:
+    """Refuse (StorageError naming the file) a ``results.nc`` whose checksums do not match, or
+    whose ``spec_hash`` is not the one of the ``spec.json`` beside it (a copied file)."""
+    reason = verify(ds)
+    if not reason:
+        spec_file = results.parent / "spec.json"
+        if spec_file.is_file():
+            own = read_dir_spec(results.parent).hash
+            if str(ds.attrs.get("spec_hash")) != own:
+                reason = (
+                    f"it records the spec hash {str(ds.attrs.get('spec_hash'))[:12]}, not "
+                    f"{own[:12]} of {spec_file} (a results.nc of another experiment)"
+                )
+    if reason:
+        raise StorageError(
+            f"{results} is not trusted: {reason}; run the same `cpfw run SPEC --out "
+            f"{results.parent}` again to rebuild it from the cell files"
+        )
 
 
 def prepare_dir(out: str | Path, spec: Spec) -> Path:
@@ -172,6 +201,11 @@ def write_atomic(path: Path, payload: bytes | xr.Dataset) -> None:
     _write_atomic(path, payload, note="finished cells are kept")
 
 
+def write_cell(path: Path, ds: xr.Dataset) -> None:
+    """Write a cell's Dataset with its checksums (:func:`.integrity.seal`) atomically."""
+    write_atomic(path, seal(ds))
+
+
 def read_metrics(path: Path) -> xr.Dataset:
     """The metric variables of a cell file, loaded into memory (the file is closed)."""
     with xr.open_dataset(path, engine="netcdf4") as ds:
@@ -183,8 +217,9 @@ def read_cell(path: Path, spec: Spec, key: CellKey) -> tuple[xr.Dataset | None, 
     """The metrics of the cell file ``path`` if it can be trusted as cell ``key`` of ``spec``.
 
     Returns ``(metrics, "")``, or ``(None, reason)`` when the file does not open (truncated,
-    empty, corrupt), lacks a metric, or records another cell key or spec hash (a file copied from
-    another cell or another experiment).
+    empty, corrupt), lacks a metric, records another cell key or spec hash (a file copied from
+    another cell or another experiment), or its values do not match its checksums
+    (:mod:`.integrity`: a flipped bit, an edit). Every variable is read to check it.
     """
     try:
         with xr.open_dataset(path, engine="netcdf4") as ds:
@@ -193,6 +228,7 @@ def read_cell(path: Path, spec: Spec, key: CellKey) -> tuple[xr.Dataset | None, 
                 v for v in ("nmse", "runtime", "failed", "n_collapsed", "error") if v not in ds
             ]
             metrics = None if missing else ds[[v for v in METRICS if v in ds]].load()
+            damaged = "" if missing else verify(ds)
     except Exception as exc:  # netCDF4/HDF5 raise OSError, RuntimeError, ValueError, KeyError ...
         text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
         return None, f"it cannot be read ({type(exc).__name__}: {text})"
@@ -213,6 +249,8 @@ def read_cell(path: Path, spec: Spec, key: CellKey) -> tuple[xr.Dataset | None, 
         return None, f"it records the cell {attrs.get('cell', stored)!r}, not {key.name(spec)!r}"
     if stored_hash != spec.hash:
         return None, f"it records the spec hash {stored_hash[:12]}, not {spec.hash[:12]}"
+    if damaged:
+        return None, damaged
     return metrics, ""
 
 
@@ -330,13 +368,15 @@ def load(path: str | Path) -> xr.Dataset:
         raise ParameterError("path", f"no results at {path} (run cpfw.compare with out= first)")
     try:
         with xr.open_dataset(path, engine="netcdf4") as ds:
-            return ds.load()
+            ds = ds.load()
     except Exception as exc:
         text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise StorageError(
             f"{path} cannot be read ({text}): run the same `cpfw run SPEC --out {path.parent}` "
             "again to rebuild it from the cell files"
         ) from exc
+    verify_results(path, ds)
+    return ds
 
 
 def open_cell(out: str | Path, label: str, run: int = 0, **point) -> xr.Dataset:

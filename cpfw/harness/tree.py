@@ -17,12 +17,13 @@ Errors name the argument (``path``) and the path as it was typed.
 from __future__ import annotations
 
 import threading
+import warnings
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
-from ..errors import ParameterError, StorageError
+from ..errors import ParameterError, StorageError, StorageWarning
 from .filter_coords import filter_coords
 
 __all__ = ["load", "load_estimates", "is_experiment", "experiment_dirs", "ESTIMATES"]
@@ -86,15 +87,19 @@ def _open_results(path: Path, shown: str, name: str) -> xr.Dataset:
             f"{shown!r} has no results.nc (the experiment has not finished; rerun "
             "cpfw run with the same spec to resume it)",
         )
+    from .store import verify_results
+
     try:
         with xr.open_dataset(results, engine="netcdf4") as ds:
-            return ds.load()
+            ds = ds.load()
     except Exception as exc:
         text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise StorageError(
             f"{results} cannot be read ({text}): run the same `cpfw run SPEC --out "
             f"{results.parent}` again to rebuild it from the cell files"
         ) from exc
+    verify_results(results, ds)
+    return ds
 
 
 def load(path: str | Path, *, name: str = "path") -> xr.Dataset | xr.DataTree:
@@ -151,7 +156,7 @@ def load_estimates(path: str | Path, *, name: str = "path") -> xr.Dataset:
     """
     from .._optional import require
     from .cells import CellKey
-    from .store import cell_path, read_dir_spec
+    from .store import cell_path, read_cell, read_dir_spec
 
     require("dask.array", "dask", "cpfw.load_estimates")
     shown = str(path)
@@ -178,8 +183,18 @@ def load_estimates(path: str | Path, *, name: str = "path") -> xr.Dataset:
             for point in np.ndindex(*sizes):
                 mp = tuple(point[dims.index(d)] for d in spec.model_dims)
                 fp = tuple(point[dims.index(d)] for d in own)
-                f = cell_path(p, spec, CellKey(label, mp, fp, run))
+                key = CellKey(label, mp, fp, run)
+                f = cell_path(p, spec, key)
                 if not f.is_file():
+                    continue
+                _, reason = read_cell(f, spec, key)  # what resume checks: key, hash, checksums
+                if reason:
+                    warnings.warn(
+                        f"cell file {f} is not trusted and is left out (NaN): {reason}; run the "
+                        "experiment again to recompute it",
+                        StorageWarning,
+                        stacklevel=2,
+                    )
                     continue
                 ds = _lazy_cell(f)
                 if ds is None:
