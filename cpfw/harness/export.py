@@ -16,11 +16,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
 import xarray as xr
 
 from ..errors import ParameterError
 
-__all__ = ["metrics_frame", "export", "add_export_command", "SCALARS"]
+__all__ = ["metrics_frame", "export", "add_export_command", "own_cells", "SCALARS"]
 
 #: Scalar metrics exported (those present), in column order.
 SCALARS = (
@@ -35,8 +36,50 @@ SCALARS = (
 _FILTER_COORDS = ("plugin", "constraint", "N", "kernel")
 
 
+def _not_swept(ds: xr.Dataset) -> dict[str, list[str]]:
+    """{filter label: the filter-parameter sweep dims of ``ds`` that this filter does not sweep}."""
+    import json
+
+    from .spec import Spec
+
+    dims = [d for d in ds["nmse"].dims if d not in ("filter", "run")]
+    if "spec" not in ds.attrs:
+        return {}
+    spec = Spec.from_dict(json.loads(ds.attrs["spec"]))
+    filter_dims = [d for d in dims if d in spec.dims and d not in spec.model_dims]
+    out = {}
+    for label in ds["filter"].values:
+        own = spec.filter_dims(str(label)) if str(label) in spec.filters else filter_dims
+        out[str(label)] = [d for d in filter_dims if d not in own]
+    return out
+
+
+def own_cells(ds: xr.Dataset) -> xr.DataArray:
+    """True (filter, sweep dims) where an entry of the results is a cell of its own.
+
+    A filter that does not sweep another filter's parameter dim is broadcast along it in
+    ``results.nc`` (its numbers do not depend on it); only the first entry along such a dim is
+    its cell. ``res["failed"].where(own_cells(res)).sum()`` counts each failed cell once, as
+    ``cpfw run`` reports it.
+    """
+    dims = [d for d in ds["nmse"].dims if d not in ("filter", "run")]
+    mask = xr.DataArray(
+        np.ones([ds.sizes["filter"], *(ds.sizes[d] for d in dims)], dtype=bool),
+        dims=["filter", *dims],
+        coords={d: ds[d].values for d in ("filter", *dims)},
+    )
+    for i, label in enumerate(ds["filter"].values):
+        for d in _not_swept(ds).get(str(label), []):
+            idx = [slice(None)] * mask.ndim
+            idx[0] = i
+            idx[1 + dims.index(d)] = slice(1, None)
+            mask.values[tuple(idx)] = False
+    return mask
+
+
 def metrics_frame(ds: xr.Dataset):
-    """A pandas DataFrame with one row per cell of the results Dataset ``ds``."""
+    """A pandas DataFrame with one row per cell of the results Dataset ``ds``: a filter broadcast
+    along another filter's sweep dim (:func:`own_cells`) gives one row, with that column empty."""
     import pandas as pd
 
     cell_dims = list(ds["nmse"].dims)  # filter, run, sweep dims
@@ -49,6 +92,15 @@ def metrics_frame(ds: xr.Dataset):
             cols.append(name)
     df = flat.drop_vars([c for c in flat.coords if c not in cell_dims]).to_dataframe()
     df = df.reset_index()[cell_dims + cols]
+    own = own_cells(ds)
+    if not bool(own.all()):
+        keep = own.to_dataframe(name="_own").reset_index()
+        df = df.merge(keep, on=list(own.dims), how="left")
+        df = df[df.pop("_own").to_numpy()].reset_index(drop=True)
+        for label, dims in _not_swept(ds).items():  # a dim the row's filter does not sweep: empty
+            for d in dims:
+                df[d] = df[d].astype(object)
+                df.loc[df["filter"] == label, d] = None
     coords = [c for c in _FILTER_COORDS if c in ds.coords and ds[c].dims == ("filter",)]
     if coords:
         info = pd.DataFrame({c: ds[c].values for c in coords}, index=ds["filter"].values)
