@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import sys
+import time
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
@@ -26,7 +27,7 @@ import xarray as xr
 from .._fileio import ensure_dir
 from ..errors import ParameterError, StorageWarning
 from ..threads import check_threads
-from .cells import CellKey, cell_cost, ensure_plugins, make_data, make_filter_for
+from .cells import CellKey, cell_cost, ensure_plugins, make_data, make_filter_for, written
 from .executors import EXECUTORS, run_cells
 from .integrity import seal
 from .lock import DirLock
@@ -160,7 +161,7 @@ def _workers_used(executor: Any, max_workers: int | None, todo: list) -> int | N
 
 
 class Summary(dict):
-    """Counts of the last :func:`compare` call: total, computed, skipped, failed."""
+    """Counts of the last :func:`compare` call: total, computed, skipped, failed, wall (s)."""
 
 
 #: Counts of the most recent :func:`compare` in this process (for the CLI's report).
@@ -218,6 +219,7 @@ def compare(
         attributes ``spec`` and ``config`` (docs/architecture.md#results) and the provenance attributes
         of :mod:`cpfw.harness.provenance`.
     """
+    t_start = time.perf_counter()
     spec = load_spec(spec)
     if not (executor in EXECUTORS or isinstance(executor, str) and "://" in executor) and not (
         type(executor).__name__ == "Client"
@@ -250,8 +252,9 @@ def compare(
                 scheduler_timeout=scheduler_timeout,
                 max_workers=max_workers,
                 threads=threads,
+                out=outdir,
             ):
-                if outdir is not None:
+                if outdir is not None and not written(ds):  # a remote cluster's cell
                     write_cell(cell_path(outdir, spec, key), ds)
                 cells[key] = ds[[v for v in METRICS if v in ds]]
                 computed += 1
@@ -274,6 +277,7 @@ def compare(
         skipped=len(keys) - len(todo),
         failed=sum(int(c["failed"]) for c in cells.values()),
         failed_now=failed,
+        wall=time.perf_counter() - t_start,
     )
     return results
 
