@@ -262,7 +262,10 @@ def test_export_round_trips(root, tmp_path):
         assert row["N"] == int(cell["N"])
     both = export(root, csv=tmp_path / "all.csv")
     assert sorted(set(both["experiment"])) == ["fig1", "fig2"]
-    assert len(pd.read_csv(tmp_path / "all.csv")) == 12 + 3 * 2 * 2
+    # one row per cell: fig2's filters that do not sweep N give one row per run, not per N
+    from cpfw.harness import cell_keys, load_spec
+
+    assert len(pd.read_csv(tmp_path / "all.csv")) == 3 * 2 * 2 + len(cell_keys(load_spec(NSWEEP)))
     one = both[both["experiment"] == "fig1"].drop(columns="experiment").reset_index(drop=True)
     pd.testing.assert_frame_equal(
         one.drop(columns=["N", "d_x"]), metrics_frame(ds).drop(columns=["N", "d_x"])
