@@ -239,7 +239,7 @@ def run_cell_stored(
 ) -> xr.Dataset:
     """:func:`run_cell`, and with ``out`` (an output directory) the cell's file written here.
 
-    The process that computed the cell writes it (atomically, :func:`cpfw.harness.store.write_atomic`),
+    The process that computed the cell writes it (atomically, with its checksums: `write_cell`),
     so the parent of a pool of workers does not write every file while they hold the cores; the
     Dataset returned is then the cell's metrics alone, marked :func:`written`. A storage fault is
     raised here as in the parent (a :class:`~cpfw.errors.StorageError`).
@@ -247,9 +247,9 @@ def run_cell_stored(
     ds = run_cell(spec_json, key, threads=threads)
     if out is None:
         return ds
-    from .store import METRICS, cell_path, write_atomic
+    from .store import METRICS, cell_path, write_cell
 
-    write_atomic(cell_path(out, _spec(spec_json), key), ds)
+    write_cell(cell_path(out, _spec(spec_json), key), ds)
     metrics = ds[[v for v in METRICS if v in ds]]
     metrics.attrs[WRITTEN] = 1
     return metrics
