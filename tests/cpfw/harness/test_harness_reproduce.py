@@ -57,7 +57,13 @@ def test_reproduce_quick_cli(tmp_path):
         timeout=300,
     )
     assert res.returncode == 0, res.stderr
-    assert res.stderr == ""  # not a TTY: no progress bar
+    # not a TTY: no bar redrawn with \r, but whole progress lines, the last of each experiment
+    # at its end (fig1: 96 cells, fig2: 3), and one summary line over both on stdout
+    lines = res.stderr.splitlines()
+    assert "\r" not in res.stderr and lines, res.stderr
+    assert all(ln.startswith("[") and " cells  done " in ln for ln in lines), res.stderr
+    assert any("96/96 cells" in ln for ln in lines) and "3/3 cells" in lines[-1]
+    assert f"{out}: 99 cells: 99 computed, 0 skipped (resumed), 0 failed; wall " in res.stdout
     for png in ("fig1_nmse.png", "fig1_rmse.png", "fig2_posteriors.png"):
         data = (out / png).read_bytes()
         assert data[:8] == PNG and len(data) > 10_000, png
@@ -66,9 +72,9 @@ def test_reproduce_quick_cli(tmp_path):
     assert fig1["rmse"].dims == ("filter", "run", "d_x", "time")
     assert dict(fig1.sizes) == {
         "filter": 3,
-        "run": 4,
+        "run": 8,
         "d_x": 4,
-        "time": 100,
+        "time": 50,
         "level": 2,  # coverage of the central 50 % and 90 % intervals
         "pit_bin": 10,  # the rank histogram
     }
