@@ -6,13 +6,13 @@ w^i = 1/N. Each score below is one small function of that sample and the true st
 per state component (vectorised over particles and components: no Python loop over particles).
 Formulas: docs/method.md#calibration-scores.
 
-- :func:`crps`: the continuous ranked probability score of the weighted empirical measure,
+- :func:`crps`: the continuous ranked probability score of the weighted empirical measure::
 
       CRPS(F_w, y) = sum_i w_i |x_i - y| - 1/2 sum_{i,j} w_i w_j |x_i - x_j|
 
   (exact for the weighted sample; lower is better; units of the state). The double sum is
   O(N log N): sort the sample, x_(1) <= ... <= x_(N) with weights w_(k) and cumulative weights
-  C_k = w_(1) + ... + w_(k) (C_N = 1); then
+  C_k = w_(1) + ... + w_(k) (C_N = 1); then::
 
       1/2 sum_{i,j} w_i w_j |x_i - x_j| = sum_k w_(k) x_(k) (2 C_k - w_(k) - 1),
 
@@ -115,7 +115,7 @@ class WeightedSample:
 def crps(s: WeightedSample, y: np.ndarray) -> np.ndarray:
     """CRPS (d,) of the weighted sample ``s`` at the truth ``y`` (d,), per component (state units).
 
-    sum_i w_i |x_i - y| - sum_k w_(k) x_(k) (2 C_k - w_(k) - 1) (see the module docstring).
+    ``sum_i w_i |x_i - y| - sum_k w_(k) x_(k) (2 C_k - w_(k) - 1)`` (see the module docstring).
     """
     y = np.asarray(y, dtype=float)[:, None]
     spread = np.sum(s.ws * s.xs * (2.0 * s.cdf - s.ws - 1.0), axis=1)

@@ -5,7 +5,7 @@ needs the log-likelihood estimate to be a deterministic function ``log p^(y | th
 vector ``u`` of standard normals, continuous in ``u`` as far as possible, so that a Crank-Nicolson
 move ``u' = rho u + sqrt(1 - rho^2) eps`` gives an estimate correlated with the current one. The
 per-particle streams of :mod:`cpfw.streams` cannot serve: a stream is seeded by an integer and its
-ziggurat draws jump with it. This filter therefore takes every Gaussian from ``u`` itself:
+ziggurat draws jump with it. This filter therefore takes every Gaussian from ``u`` itself::
 
     u = [ prior (N, d_x) | window 1 | ... | window M | resampling (M,) ]
     window n:  Euler-Maruyama  (J_n, N, d_w) normals,  X_{j+1} = X_j + h a(X_j) + sqrt(h) s(X_j) Z_j

@@ -1,7 +1,7 @@
 """Iterated filtering (IF2; Ionides, Nguyen, Atchadé, Stoev & King 2015) for maximum likelihood.
 
 docs/inference.md#if2. Each of ``iterations`` passes runs a bootstrap PF over the data on
-particles (x^j, theta^j), j = 1..J, whose parameters take a random walk:
+particles (x^j, theta^j), j = 1..J, whose parameters take a random walk::
 
     pass m:  sd_m = cooling^(m-1) rw_sd
              theta_0^j = Theta^j,  x_0^j ~ p(x_0)

@@ -1,7 +1,7 @@
 """Particle marginal Metropolis-Hastings with adaptive random-walk proposals (docs/inference.md#pmmh).
 
 One chain on the extended target pi(theta, u) ∝ p(theta) p^(y | theta, u) q(u) (Andrieu, Doucet &
-Holenstein 2010), whose theta-marginal is the posterior p(theta | y) because p^ is unbiased:
+Holenstein 2010), whose theta-marginal is the posterior p(theta | y) because p^ is unbiased::
 
     propose  theta' = theta + L z,  z ~ N(0, I)        (L L^T = S, the proposal covariance)
              u'     = move(u)                          (a fresh seed; or Crank-Nicolson with rho)
