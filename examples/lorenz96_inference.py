@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -60,14 +61,13 @@ def make_spec(fast: bool, method: str) -> dict:
     }  # fmt: skip
 
 
-def figure(idata, runs, path: Path) -> Path:
-    from matplotlib.figure import Figure
-
-    from cpfw.plot import save
+def figure(idata, runs, path: Path | None) -> Path | None:
+    """PMMH draws and IF2 estimates; saved to ``path`` (None: left open for the docs gallery)."""
+    import matplotlib.pyplot as plt
 
     F = idata.posterior["F"].values.ravel()
     s = idata.posterior["sigma_x"].values.ravel()
-    fig = Figure(figsize=(11, 3.6))
+    fig = plt.figure(figsize=(11, 3.6))
     a, b, c = fig.subplots(1, 3)
     a.plot(F, s, ".", ms=2, alpha=0.4, label="PMMH draws")
     a.plot(TRUTH["F"], TRUTH["sigma_x"], "k*", ms=12, label="truth")
@@ -87,25 +87,32 @@ def figure(idata, runs, path: Path) -> Path:
         ax.legend(frameon=False, fontsize=8)
     fig.suptitle("Lorenz-96, d_x = 40: PMMH posterior (bootstrap PF likelihood), IF2 MLEs (red)")
     fig.tight_layout()
-    return save(fig, path)
+    if path is None:
+        return None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def main(argv=None) -> dict:
     doc = (__doc__ or "").split("\n\n")  # sphinx-gallery runs the code without the docstring
     p = argparse.ArgumentParser(description=doc[1] if len(doc) > 1 else None)
     p.add_argument("--fast", action="store_true", help="the tests' small setting")
-    p.add_argument("--out", default="lorenz96_inference", help="output directory")
+    p.add_argument("--out", default=None, help="output directory (default lorenz96_inference)")
     p.add_argument("--workers", type=int, default=2, help="processes for the chains")
     args = p.parse_args(argv)
+    gallery = os.environ.get("CPFW_EXAMPLES_FAST") == "1" and args.out is None
     fast = args.fast or os.environ.get("CPFW_EXAMPLES_FAST") == "1"
-    out = Path(args.out)
+    # the docs gallery: the chains' files in a scratch folder, the figure left open
+    out = Path(tempfile.mkdtemp() if gallery else (args.out or "lorenz96_inference"))
     t, w = time.process_time(), time.time()
     executor = "serial" if fast else "processes"
     idata = cpfw.infer(
         make_spec(fast, "pmmh"), out / "pmmh", executor=executor, workers=args.workers
     )
     runs = cpfw.infer(make_spec(fast, "if2"), out / "if2", executor=executor, workers=args.workers)
-    png = figure(idata, runs, out / "lorenz96_inference.png")
+    png = figure(idata, runs, None if gallery else out / "lorenz96_inference.png")
     from cpfw.inference.output import summary
 
     table = summary(idata)
