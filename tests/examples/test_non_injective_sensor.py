@@ -4,13 +4,15 @@ from pathlib import Path
 EXAMPLE = Path(__file__).parents[2] / "examples" / "non_injective_sensor.py"
 
 
-def test_non_injective_sensor_example_quick(capsys):
+def test_non_injective_sensor_example_quick(capsys, tmp_path):
     """One run, M = 40, N = 100: with y = log(1 + v^2) the CPF's mean NMSE is at least twice the PF's;
     with the injective tanh(v) the CPF is within a factor 2 of the PF."""
     spec = importlib.util.spec_from_file_location("non_injective_sensor", EXAMPLE)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    res = mod.main(["--quick"])
+    png = tmp_path / "nis.png"
+    res = mod.main(["--quick", "--out", str(png)])
+    assert png.stat().st_size > 20_000
     mean = {s: {k: sum(v) / len(v) for k, v in by.items()} for s, by in res.items()}
     log, tanh = mean["log(1 + v^2)"], mean["tanh(v)"]
     assert log["barrier CPF"] > 2 * log["bootstrap PF"], mean
