@@ -5,8 +5,10 @@ scalar or diagonal, one numba call advances every particle over a whole observat
 particles spread over numba's threads (docs/performance.md#threads), instead of a Python loop that
 calls the drift once per step. The particles are cut into row blocks, one per thread; a block
 advances a few particles at a time over the whole window (their states stay in cache), calling
-the drift once per step on those rows; the barrier kernels call it on one row at a time, inside
-the pass that applies the step, after the products with H over the block. Particle i draws its
+the drift once per step on those rows. The double barrier kernel calls it on one row at a time,
+inside the pass that applies the step, after the products with H over the block; the mixed one
+holds the block particle-minor as the built-in does and calls it once per step on a row-major
+copy of the block (docs/performance.md#user-drift-barrier). Particle i draws its
 Gaussians from its stream ``states[i]`` in the order step, component, as the generic
 ``euler_maruyama`` kernel draws them: both give the same numbers, for any thread count.
 
@@ -22,6 +24,7 @@ from collections.abc import Callable
 import numpy as np
 from numba import njit, prange
 
+from cpfw._jitcache import njit_cached
 from cpfw.streams import std_normal
 
 _KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -29,6 +32,65 @@ _KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 #: Particles advanced together by the fused Euler-Maruyama kernel, the drift called on their rows
 #: once per step: a compile-time constant (as a runtime value the kernel ran about 10 % slower).
 ROWS_PER_CALL = 8
+
+
+#: Particles a transposition between the particle-minor (d, n) and row-major (n, d) layouts
+#: moves together: 8 doubles, one cache line of each particle-minor row.
+_LINE = 8
+
+
+@njit_cached
+def _rows_from_minor(XT, X):
+    """X[i, m] = XT[m, i]: the particle-minor states (d, n) as the rows (n, d) a drift takes.
+
+    Eight particles at a time, a fixed-length inner loop over them that reads one cache line of
+    each row of XT while their eight rows of X stay in the core's cache (four times faster than
+    square tiles of runtime size, measured).
+    """
+    d, n = XT.shape
+    n8 = n - n % _LINE
+    for i0 in range(0, n8, _LINE):
+        for m in range(d):
+            xm = XT[m]
+            for q in range(_LINE):
+                X[i0 + q, m] = xm[i0 + q]
+    for i in range(n8, n):
+        for m in range(d):
+            X[i, m] = XT[m, i]
+
+
+@njit_cached
+def _minor_from_rows(A, AT):
+    """AT[m, i] = A[i, m]: a drift's rows (n, d) particle-minor (d, n), the inverse of
+    :func:`_rows_from_minor`, eight particles at a time."""
+    n, d = A.shape
+    n8 = n - n % _LINE
+    for i0 in range(0, n8, _LINE):
+        for m in range(d):
+            am = AT[m]
+            for q in range(_LINE):
+                am[i0 + q] = A[i0 + q, m]
+    for i in range(n8, n):
+        for m in range(d):
+            AT[m, i] = A[i, m]
+
+
+@njit_cached
+def _column_entries(col, d):
+    """The rows o of D's entries by column, in order o: ``ord[ptr[m]:ptr[m + 1]]`` are the o
+    with ``col[o] == m`` (a CSR index of D^T), so that D^T R can be summed column by column in
+    the order of the scatter over o."""
+    ptr = np.zeros(d + 1, dtype=np.int64)
+    for o in range(col.size):
+        ptr[col[o] + 1] += 1
+    for m in range(d):
+        ptr[m + 1] += ptr[m]
+    fill = ptr[:-1].copy()
+    order = np.empty(col.size, dtype=np.int64)
+    for o in range(col.size):
+        order[fill[col[o]]] = o
+        fill[col[o]] += 1
+    return ptr, order
 
 
 def is_numba_function(fn: object) -> bool:
@@ -123,7 +185,7 @@ def user_barrier_kernels(drift: Callable) -> tuple[Callable, Callable]:
     got = _BARRIER_KERNELS.get(drift)
     if got is not None:
         return got
-    from ._lorenz96_numba import R_FLUSH, _barrier_force, _centre, _expit
+    from ._lorenz96_numba import R_FLUSH, _barrier_force, _centre, _draws_minor, _expit
 
     @njit
     def step_row(i, x, row, t, u, states, h, s, coef, vcoef, noise, logw):
@@ -190,9 +252,14 @@ def user_barrier_kernels(drift: Callable) -> tuple[Callable, Callable]:
         logw,
     ):  # fmt: skip
         """One row block's window, the states held particle-minor (d, n) as in the built-in's
-        mixed kernel (its docstring): the products E X^T and E^T R^T, every pass but the drift a
-        loop over the particles on contiguous rows; the drift is called once per step on the
-        block's rows (a row-major copy). Each particle's arithmetic is the row-wise form's."""
+        mixed kernel (its docstring): the products E X^T and E^T R^T, the draws
+        (``_draws_minor``) and every pass a loop over the particles on contiguous rows. The
+        drift is called once per step on a row-major copy of the block and its output turned
+        particle-minor (:func:`_rows_from_minor`, :func:`_minor_from_rows`); one last pass per
+        component forms u = E^T R (float32) + D^T R (double, :func:`_column_entries`), its
+        Girsanov term and the update. Each particle's arithmetic is the row-wise form's, term
+        for term and in the same order (the numbers of the kernel before issue 23's fourth
+        round, which converted E^T R in a pass of its own and read the drift row-major)."""
         n, d = x.shape
         d_o = col.size
         XT = np.empty((d, n))
@@ -201,17 +268,19 @@ def user_barrier_kernels(drift: Callable) -> tuple[Callable, Callable]:
             for m in range(d):
                 XT[m, i] = x[i, m]
                 X32[m, i] = x[i, m]
-        xr = np.empty((n, d))
         QT = np.empty((d_o, n), dtype=np.float32)
         RT = np.empty((d_o, n))
         R32 = np.empty((d_o, n), dtype=np.float32)
         UT = np.empty((d, n), dtype=np.float32)
-        U = np.empty((d, n))
-        Z = np.empty((n, d))  # the step's draws, row-major as the drift's rows
+        AT = np.empty((d, n))
+        ZT = np.empty((d, n))
+        xr = np.empty((n, d))  # the states row-major, as the drift takes them
+        um = np.empty(n)
         J = np.empty(n)
         zeta = np.empty(n)
         lw = np.empty(n)
         c = np.empty(d_o)
+        dptr, dord = _column_entries(col, d)  # D's rows o of each column m, in order o
         sq = np.sqrt(h)
         girsanov = logw.size > 0
         for j in range(n_steps):
@@ -235,48 +304,39 @@ def user_barrier_kernels(drift: Callable) -> tuple[Callable, Callable]:
                     ro[i] = v
                     r32[i] = v if abs(v) >= R_FLUSH else 0.0
             np.dot(ET32, R32, UT)
-            for m in range(d):  # u = E^T R (float32) + D^T R (double)
-                um, ut = U[m], UT[m]
+            _rows_from_minor(XT, xr)  # the drift on the block's rows, its output particle-minor
+            _minor_from_rows(drift(xr, t0 + j * h), AT)
+            if noise:
+                _draws_minor(states, ZT)
+            if girsanov:
+                lw[:] = 0.0
+            for m in range(d):  # u = E^T R (float32) + D^T R (double, in order o); the update
+                ut = UT[m]
                 for i in range(n):
                     um[i] = np.float64(ut[i])
-            for o in range(d_o):
-                um, ro, dv = U[col[o]], RT[o], dval[o]
-                for i in range(n):
-                    um[i] += dv * ro[i]
-            for mb in range(0, d, 64):  # the drift's row-major copy, 64 components at a time
-                for i in range(n):
-                    for m in range(mb, min(mb + 64, d)):
-                        xr[i, m] = XT[m, i]
-            a = drift(xr, t0 + j * h)
-            if noise:  # particle i's step draws, in order m
-                for i in range(n):
-                    s0, s1, s2, s3 = states[i, 0], states[i, 1], states[i, 2], states[i, 3]
-                    for m in range(d):
-                        z, s0, s1, s2, s3 = std_normal(s0, s1, s2, s3)
-                        Z[i, m] = z
-                    states[i, 0], states[i, 1], states[i, 2], states[i, 3] = s0, s1, s2, s3
-                if girsanov:
-                    lw[:] = 0.0
-                    for m in range(d):
-                        um, vm = U[m], vcoef[m]
+                for e in range(dptr[m], dptr[m + 1]):
+                    ro, dv = RT[dord[e]], dval[dord[e]]
+                    for i in range(n):
+                        um[i] += dv * ro[i]
+                xm, x32, am, cm = XT[m], X32[m], AT[m], coef[m]
+                if noise:
+                    zt, sm, vm = ZT[m], s[m], vcoef[m]
+                    if girsanov:
                         for i in range(n):
                             v = vm * um[i]
-                            lw[i] += sq * v * Z[i, m] + 0.5 * h * v * v
+                            lw[i] += sq * v * zt[i] + 0.5 * h * v * v
                     for i in range(n):
-                        logw[i] -= lw[i]
-            for m in range(d):
-                xm, x32, um, cm = XT[m], X32[m], U[m], coef[m]
-                if noise:
-                    sm = s[m]
-                    for i in range(n):
-                        v = xm[i] + ((a[i, m] + cm * um[i]) * h + sq * (sm * Z[i, m]))
+                        v = xm[i] + ((am[i] + cm * um[i]) * h + sq * (sm * zt[i]))
                         xm[i] = v
                         x32[i] = v
                 else:
                     for i in range(n):
-                        v = xm[i] + (a[i, m] + cm * um[i]) * h
+                        v = xm[i] + (am[i] + cm * um[i]) * h
                         xm[i] = v
                         x32[i] = v
+            if girsanov:
+                for i in range(n):
+                    logw[i] -= lw[i]
         for i in range(n):
             for m in range(d):
                 x[i, m] = XT[m, i]

@@ -103,3 +103,24 @@ def test_a_user_cpf_takes_the_fused_barrier(setup):
     )
     a, b = f.batch_filter(y), g.batch_filter(y)
     np.testing.assert_allclose(a["mean"].values, b["mean"].values, rtol=0, atol=1e-8)
+
+
+def test_the_mixed_kernel_with_two_dominant_entries_in_one_column(setup):
+    """An H observing some components twice (D with repeated columns, summed column by column
+    in the mixed kernel): the double kernel's paths and Girsanov weights to the float32 bound."""
+    ref, user, fused, generic, x, w, kw, u = setup
+    H = np.vstack([kw["H"], 0.9 * kw["H"][:6]])
+    assert np.unique(np.argmax(np.abs(H), axis=1)).size < H.shape[0]
+    more = dict(kw, H=H, w=np.concatenate([kw["w"], kw["w"][:6]]))
+    more["c_start"] = np.concatenate([kw["c_start"], 0.9 * kw["c_start"][:6]])
+    more["c_end"] = np.concatenate([kw["c_end"], 0.9 * kw["c_end"][:6]])
+    got = {
+        precision: fused.propagate_barrier(
+            x, w.t0, w.t1, np.random.default_rng(4), precision=precision, guided=True, **more
+        )
+        for precision in ("double", "mixed")
+    }
+    (a, la), (m, lm) = got["double"], got["mixed"]
+    np.testing.assert_allclose(m, a, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(lm, la, rtol=1e-6, atol=1e-6)
+    assert np.abs(m - a).max() > 0 and np.abs(la).max() > 1.0
