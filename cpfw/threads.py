@@ -33,6 +33,7 @@ __all__ = [
     "max_threads",
     "region_threads",
     "resolve_threads",
+    "serial_region",
     "thread_limit",
 ]
 
@@ -149,6 +150,25 @@ def thread_limit(threads: int | None) -> Iterator[int]:
     finally:
         if n != old:
             numba.set_num_threads(old)
+
+
+def serial_region(work: float) -> bool:
+    """Whether a parallel region of ``work`` units runs on the calling thread alone, so that a
+    kernel's serial twin (the same numbers bit for bit) can run it without numba's threading
+    layer: ``work`` < MIN_PARALLEL_WORK, or inside :func:`launch_deferred` with the layer still
+    down, or numba's thread count here is 1. Never starts the layer itself.
+
+    Kernels of a model the harness prepares in the calling process (a spin-up, ``simulate``'s
+    one-particle windows, the JIT warm-up) take this path, so that the process can still fork its
+    workers (docs/performance.md#per-cell-overhead).
+    """
+    if work < MIN_PARALLEL_WORK:
+        return True
+    if not threads_launched():
+        return getattr(_local, "defer", False)
+    import numba
+
+    return numba.get_num_threads() == 1
 
 
 @contextlib.contextmanager

@@ -59,6 +59,29 @@ def l96_drift_numba(x, F):
     return out
 
 
+@njit_cached
+def _em_particle(x, states, i, n_steps, h, F, sq, noise):
+    """Particle i's Euler-Maruyama window, in place on ``x[i]`` and its stream ``states[i]``."""
+    d = x.shape[1]
+    buf = np.empty(d + 3)
+    a = np.empty(d)
+    buf[2 : d + 2] = x[i]
+    s0, s1, s2, s3 = states[i, 0], states[i, 1], states[i, 2], states[i, 3]
+    for _ in range(n_steps):
+        _fill_halo(buf, d)
+        for k in range(d):
+            a[k] = buf[k + 1] * (buf[k + 3] - buf[k]) - buf[k + 2] + F
+        if noise:
+            for k in range(d):
+                z, s0, s1, s2, s3 = std_normal(s0, s1, s2, s3)
+                buf[k + 2] += h * a[k] + sq * z
+        else:
+            for k in range(d):
+                buf[k + 2] += h * a[k]
+    x[i] = buf[2 : d + 2]
+    states[i, 0], states[i, 1], states[i, 2], states[i, 3] = s0, s1, s2, s3
+
+
 @njit_cached(parallel=True)
 def l96_em_window(x, n_steps, h, F, sigma, states, noise):
     """Euler-Maruyama over ``n_steps`` steps of size ``h``, in place on ``x`` (N, d).
@@ -66,26 +89,19 @@ def l96_em_window(x, n_steps, h, F, sigma, states, noise):
     Particles run in parallel (numba threads); particle i draws from its stream ``states[i]``
     (:mod:`cpfw.streams`, updated in place) in the order step, component.
     """
-    n, d = x.shape
     sq = sigma * np.sqrt(h)
-    for i in prange(n):
-        buf = np.empty(d + 3)
-        a = np.empty(d)
-        buf[2 : d + 2] = x[i]
-        s0, s1, s2, s3 = states[i, 0], states[i, 1], states[i, 2], states[i, 3]
-        for _ in range(n_steps):
-            _fill_halo(buf, d)
-            for k in range(d):
-                a[k] = buf[k + 1] * (buf[k + 3] - buf[k]) - buf[k + 2] + F
-            if noise:
-                for k in range(d):
-                    z, s0, s1, s2, s3 = std_normal(s0, s1, s2, s3)
-                    buf[k + 2] += h * a[k] + sq * z
-            else:
-                for k in range(d):
-                    buf[k + 2] += h * a[k]
-        x[i] = buf[2 : d + 2]
-        states[i, 0], states[i, 1], states[i, 2], states[i, 3] = s0, s1, s2, s3
+    for i in prange(x.shape[0]):
+        _em_particle(x, states, i, n_steps, h, F, sq, noise)
+
+
+@njit_cached
+def l96_em_window_serial(x, n_steps, h, F, sigma, states, noise):
+    """:func:`l96_em_window` on the calling thread alone, the same numbers bit for bit: for a
+    window too small for threads (docs/performance.md#threads-under-load), without starting
+    numba's threading layer."""
+    sq = sigma * np.sqrt(h)
+    for i in range(x.shape[0]):
+        _em_particle(x, states, i, n_steps, h, F, sq, noise)
 
 
 @njit_cached
@@ -278,6 +294,23 @@ def l96_barrier_window(
 
 
 @njit_cached
+def l96_barrier_window_serial(
+    x, n_steps, h, F, sigma, H, w, c0, c1, coef, k, p, states, noise, n_tiles, logw
+):
+    """:func:`l96_barrier_window` with its tiles one after the other on the calling thread (the
+    same numbers bit for bit), without starting numba's threading layer."""
+    n = x.shape[0]
+    HT = np.ascontiguousarray(H.T)
+    for t in range(n_tiles):
+        a = t * n // n_tiles
+        b = (t + 1) * n // n_tiles
+        lw = logw[a:b] if logw.size else logw
+        _barrier_tile(
+            x[a:b], states[a:b], n_steps, h, F, sigma, H, HT, w, c0, c1, coef, k, p, noise, lw
+        )
+
+
+@njit_cached
 def _mixed_tile(
     x, states, n_steps, h, F, sigma, col, dval, E32, ET32, w, c0, c1, coef, k, p, noise, logw
 ):
@@ -417,6 +450,24 @@ def l96_barrier_window_mixed(
 
 
 @njit_cached
+def l96_barrier_window_mixed_serial(
+    x, n_steps, h, F, sigma, col, dval, E32, ET32, w, c0, c1, coef, k, p, states, noise, n_tiles,
+    logw,
+):  # fmt: skip
+    """:func:`l96_barrier_window_mixed` with its tiles one after the other on the calling thread
+    (the same numbers bit for bit), without starting numba's threading layer."""
+    n = x.shape[0]
+    for t in range(n_tiles):
+        a = t * n // n_tiles
+        b = (t + 1) * n // n_tiles
+        lw = logw[a:b] if logw.size else logw
+        _mixed_tile(
+            x[a:b], states[a:b], n_steps, h, F, sigma, col, dval, E32, ET32, w, c0, c1, coef, k,
+            p, noise, lw,
+        )  # fmt: skip
+
+
+@njit_cached
 def l96_barrier_drift_mixed(x, F, col, dval, E32, ET32, w, c, coef, k, p):
     """:func:`l96_barrier_drift` by the split of :func:`l96_barrier_window_mixed`; for tests."""
     n, d = x.shape
@@ -439,6 +490,47 @@ def l96_barrier_drift_mixed(x, F, col, dval, E32, ET32, w, c, coef, k, p):
     return l96_drift_numba(x, F) + U
 
 
+@njit_cached
+def _csr_particle(x, states, i, n_steps, h, F, sq, indptr, indices, data, w, c0, c1, coef, k, p,
+                  noise):  # fmt: skip
+    """Particle i's window of :func:`l96_barrier_window_csr`, in place on ``x[i]``, ``states[i]``."""
+    d = x.shape[1]
+    d_o = indptr.size - 1
+    buf = np.empty(d + 3)
+    u = np.empty(d)
+    r = np.empty(d_o)
+    buf[2 : d + 2] = x[i]
+    s0, s1, s2, s3 = states[i, 0], states[i, 1], states[i, 2], states[i, 3]
+    for j in range(n_steps):
+        s = j / n_steps
+        J = 0.0
+        for o in range(d_o):
+            q = 0.0
+            for e in range(indptr[o], indptr[o + 1]):
+                q += data[e] * buf[indices[e] + 2]
+            ro = c0[o] + s * (c1[o] - c0[o]) - q
+            r[o] = w[o] * ro
+            J += ro * r[o]
+        z = coef * _expit(k * (0.5 * J - p))
+        u[:] = 0.0
+        for o in range(d_o):
+            zr = z * r[o]
+            for e in range(indptr[o], indptr[o + 1]):
+                u[indices[e]] += data[e] * zr
+        _fill_halo(buf, d)
+        for m in range(d):
+            u[m] += buf[m + 1] * (buf[m + 3] - buf[m]) - buf[m + 2] + F
+        if noise:
+            for m in range(d):
+                g, s0, s1, s2, s3 = std_normal(s0, s1, s2, s3)
+                buf[m + 2] += h * u[m] + sq * g
+        else:
+            for m in range(d):
+                buf[m + 2] += h * u[m]
+    x[i] = buf[2 : d + 2]
+    states[i, 0], states[i, 1], states[i, 2], states[i, 3] = s0, s1, s2, s3
+
+
 @njit_cached(parallel=True)
 def l96_barrier_window_csr(
     x, n_steps, h, F, sigma, indptr, indices, data, w, c0, c1, coef, k, p, states, noise
@@ -448,43 +540,24 @@ def l96_barrier_window_csr(
     O(nnz(H)) per particle-step instead of two dense products; particle-major and parallel over
     particles like :func:`l96_em_window`, particle i drawing from ``states[i]``.
     """
-    n, d = x.shape
-    d_o = indptr.size - 1
     sq = sigma * np.sqrt(h)
-    for i in prange(n):
-        buf = np.empty(d + 3)
-        u = np.empty(d)
-        r = np.empty(d_o)
-        buf[2 : d + 2] = x[i]
-        s0, s1, s2, s3 = states[i, 0], states[i, 1], states[i, 2], states[i, 3]
-        for j in range(n_steps):
-            s = j / n_steps
-            J = 0.0
-            for o in range(d_o):
-                q = 0.0
-                for e in range(indptr[o], indptr[o + 1]):
-                    q += data[e] * buf[indices[e] + 2]
-                ro = c0[o] + s * (c1[o] - c0[o]) - q
-                r[o] = w[o] * ro
-                J += ro * r[o]
-            z = coef * _expit(k * (0.5 * J - p))
-            u[:] = 0.0
-            for o in range(d_o):
-                zr = z * r[o]
-                for e in range(indptr[o], indptr[o + 1]):
-                    u[indices[e]] += data[e] * zr
-            _fill_halo(buf, d)
-            for m in range(d):
-                u[m] += buf[m + 1] * (buf[m + 3] - buf[m]) - buf[m + 2] + F
-            if noise:
-                for m in range(d):
-                    g, s0, s1, s2, s3 = std_normal(s0, s1, s2, s3)
-                    buf[m + 2] += h * u[m] + sq * g
-            else:
-                for m in range(d):
-                    buf[m + 2] += h * u[m]
-        x[i] = buf[2 : d + 2]
-        states[i, 0], states[i, 1], states[i, 2], states[i, 3] = s0, s1, s2, s3
+    for i in prange(x.shape[0]):
+        _csr_particle(
+            x, states, i, n_steps, h, F, sq, indptr, indices, data, w, c0, c1, coef, k, p, noise
+        )
+
+
+@njit_cached
+def l96_barrier_window_csr_serial(
+    x, n_steps, h, F, sigma, indptr, indices, data, w, c0, c1, coef, k, p, states, noise
+):
+    """:func:`l96_barrier_window_csr` on the calling thread alone (the same numbers bit for bit),
+    without starting numba's threading layer."""
+    sq = sigma * np.sqrt(h)
+    for i in range(x.shape[0]):
+        _csr_particle(
+            x, states, i, n_steps, h, F, sq, indptr, indices, data, w, c0, c1, coef, k, p, noise
+        )
 
 
 @njit_cached(inline="always")
@@ -495,6 +568,43 @@ def _rk4_stage(buf, d, F, h, W, out):
         out[m] = h * (buf[m + 1] * (buf[m + 3] - buf[m]) - buf[m + 2] + F) + W[m]
 
 
+@njit_cached
+def _rk4_particle(x, states, i, n_steps, h, F, sigma, noise):
+    """Particle i's window of :func:`l96_rk4_window`, in place on ``x[i]`` and ``states[i]``."""
+    d = x.shape[1]
+    sqh = np.sqrt(h)
+    X = x[i].copy()
+    buf = np.empty(d + 3)
+    W = np.zeros(d)
+    k = np.empty(d)
+    acc = np.empty(d)
+    s0, s1, s2, s3 = states[i, 0], states[i, 1], states[i, 2], states[i, 3]
+    for _ in range(n_steps):
+        if noise:
+            for m in range(d):
+                z, s0, s1, s2, s3 = std_normal(s0, s1, s2, s3)
+                W[m] = sqh * (sigma * z)
+        buf[2 : d + 2] = X
+        _rk4_stage(buf, d, F, h, W, k)
+        for m in range(d):
+            acc[m] = k[m]
+            buf[m + 2] = X[m] + 0.5 * k[m]
+        _rk4_stage(buf, d, F, h, W, k)
+        for m in range(d):
+            acc[m] += 2.0 * k[m]
+            buf[m + 2] = X[m] + 0.5 * k[m]
+        _rk4_stage(buf, d, F, h, W, k)
+        for m in range(d):
+            acc[m] += 2.0 * k[m]
+            buf[m + 2] = X[m] + k[m]
+        _rk4_stage(buf, d, F, h, W, k)
+        for m in range(d):
+            acc[m] += k[m]
+            X[m] += acc[m] / 6.0
+    x[i] = X
+    states[i, 0], states[i, 1], states[i, 2], states[i, 3] = s0, s1, s2, s3
+
+
 @njit_cached(parallel=True)
 def l96_rk4_window(x, n_steps, h, F, sigma, states, noise):
     """Runge-Kutta 4 over ``n_steps`` steps of size ``h``, in place on ``x`` (N, d).
@@ -503,36 +613,13 @@ def l96_rk4_window(x, n_steps, h, F, sigma, states, noise):
     W_j = sqrt(h) sigma Z_j per step, added to every stage. Particles run in parallel; particle i
     draws Z_j from ``states[i]`` in the order step, component, as the generic ``rk4`` kernel does.
     """
-    n, d = x.shape
-    sqh = np.sqrt(h)
-    for i in prange(n):
-        X = x[i].copy()
-        buf = np.empty(d + 3)
-        W = np.zeros(d)
-        k = np.empty(d)
-        acc = np.empty(d)
-        s0, s1, s2, s3 = states[i, 0], states[i, 1], states[i, 2], states[i, 3]
-        for _ in range(n_steps):
-            if noise:
-                for m in range(d):
-                    z, s0, s1, s2, s3 = std_normal(s0, s1, s2, s3)
-                    W[m] = sqh * (sigma * z)
-            buf[2 : d + 2] = X
-            _rk4_stage(buf, d, F, h, W, k)
-            for m in range(d):
-                acc[m] = k[m]
-                buf[m + 2] = X[m] + 0.5 * k[m]
-            _rk4_stage(buf, d, F, h, W, k)
-            for m in range(d):
-                acc[m] += 2.0 * k[m]
-                buf[m + 2] = X[m] + 0.5 * k[m]
-            _rk4_stage(buf, d, F, h, W, k)
-            for m in range(d):
-                acc[m] += 2.0 * k[m]
-                buf[m + 2] = X[m] + k[m]
-            _rk4_stage(buf, d, F, h, W, k)
-            for m in range(d):
-                acc[m] += k[m]
-                X[m] += acc[m] / 6.0
-        x[i] = X
-        states[i, 0], states[i, 1], states[i, 2], states[i, 3] = s0, s1, s2, s3
+    for i in prange(x.shape[0]):
+        _rk4_particle(x, states, i, n_steps, h, F, sigma, noise)
+
+
+@njit_cached
+def l96_rk4_window_serial(x, n_steps, h, F, sigma, states, noise):
+    """:func:`l96_rk4_window` on the calling thread alone (the same numbers bit for bit), without
+    starting numba's threading layer."""
+    for i in range(x.shape[0]):
+        _rk4_particle(x, states, i, n_steps, h, F, sigma, noise)

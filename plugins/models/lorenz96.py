@@ -14,6 +14,8 @@ Generator given to the factory, so one seed gives one model.
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 from cpfw import hookimpl
@@ -24,7 +26,7 @@ from cpfw.obs_models import NOISE_KINDS, make_observation
 from cpfw.protocols import ExtraDrift, PluginSpec
 from cpfw.rng import RngLike, as_generator
 from cpfw.streams import particle_streams
-from cpfw.threads import region_threads
+from cpfw.threads import region_threads, serial_region
 from cpfw.validation import (
     check_choice,
     check_dimension,
@@ -40,9 +42,14 @@ from ._lorenz96_numba import (
     barrier_tiles,
     l96_barrier_window,
     l96_barrier_window_csr,
+    l96_barrier_window_csr_serial,
     l96_barrier_window_mixed,
+    l96_barrier_window_mixed_serial,
+    l96_barrier_window_serial,
     l96_em_window,
+    l96_em_window_serial,
     l96_rk4_window,
+    l96_rk4_window_serial,
 )
 
 PRECISIONS = ("auto", "double", "mixed")
@@ -315,10 +322,11 @@ class Lorenz96(SDEModel):
         x = gen.uniform(0.0, 1.0, size=(1, self.d_x))
         if self.scheme == "euler_maruyama":  # the fused kernel, without a registry round trip
             states = particle_streams(gen, 1)
-            with region_threads(0):  # one particle: one thread
-                l96_em_window(
-                    x, stop, spinup / total, self.F, self.sigma_x, states, self.sigma_x > 0
-                )
+            # one particle: the serial twin, so numba's threading layer stays down (a harness
+            # that prepares this model can then fork its workers)
+            l96_em_window_serial(
+                x, stop, spinup / total, self.F, self.sigma_x, states, self.sigma_x > 0
+            )
         else:
             from cpfw.kernels import make_kernel
 
@@ -435,8 +443,12 @@ class Lorenz96EulerMaruyama:
         noisy = bool(noise and m.sigma_x > 0)
         # one stream per particle, seeded from rng (none drawn without noise)
         states = particle_streams(rng, out.shape[0]) if noisy else _no_streams(out.shape[0])
-        with region_threads(out.size * J):  # small windows (one particle, simulate) on one thread
-            l96_em_window(out, J, h, m.F, m.sigma_x, states, noisy)
+        work = out.size * J
+        if serial_region(work):  # small windows (one particle, simulate): the serial twin
+            l96_em_window_serial(out, J, h, m.F, m.sigma_x, states, noisy)
+        else:
+            with region_threads(work):
+                l96_em_window(out, J, h, m.F, m.sigma_x, states, noisy)
         return out
 
     def propagate_barrier(
@@ -502,13 +514,15 @@ class Lorenz96EulerMaruyama:
         # (N < 128) runs on one thread (docs/performance.md#threads-under-load)
         tiles = barrier_tiles(n)
         work = out.size * J if kind == "csr" or tiles > 1 else 0
-        with region_threads(work):
+        serial = serial_region(work)  # one thread: the serial twins (the same bits)
+        with contextlib.nullcontext() if serial else region_threads(work):
             if kind == "csr":
-                l96_barrier_window_csr(*args)
+                (l96_barrier_window_csr_serial if serial else l96_barrier_window_csr)(*args)
             elif kind == "mixed":
-                l96_barrier_window_mixed(*args, tiles, logw)
+                mixed = l96_barrier_window_mixed_serial if serial else l96_barrier_window_mixed
+                mixed(*args, tiles, logw)
             else:
-                l96_barrier_window(*args, tiles, logw)
+                (l96_barrier_window_serial if serial else l96_barrier_window)(*args, tiles, logw)
         return (out, logw) if guided else out
 
     def _barrier_operator(self, H: np.ndarray, precision: str) -> tuple[str, tuple]:
@@ -551,8 +565,12 @@ class Lorenz96RK4:
         out, t0, t1, J, h = start_window(m, x, t0, t1)
         noisy = bool(noise and self.stochastic and m.sigma_x > 0)
         states = particle_streams(rng, out.shape[0]) if noisy else _no_streams(out.shape[0])
-        with region_threads(4 * out.size * J):  # four stages a step
-            l96_rk4_window(out, J, h, m.F, m.sigma_x, states, noisy)
+        work = 4 * out.size * J  # four stages a step
+        if serial_region(work):
+            l96_rk4_window_serial(out, J, h, m.F, m.sigma_x, states, noisy)
+        else:
+            with region_threads(work):
+                l96_rk4_window(out, J, h, m.F, m.sigma_x, states, noisy)
         return out
 
 

@@ -128,21 +128,23 @@ def test_small_regions_run_on_one_thread():
 
 
 def test_lorenz96_windows_open_threads_only_for_enough_work(monkeypatch):
-    """One particle (simulate's windows) and one barrier tile run on one thread; big windows on all."""
+    """One particle (simulate's windows) and one barrier tile run on the calling thread, in the
+    kernels' serial twins (no parallel region at all); big windows on all threads."""
     from cpfw_plugins.models import lorenz96 as l96
 
     seen = []
 
-    def probe(original):
+    def probe(original, serial):
         def call(*args):
-            seen.append(numba.get_num_threads())
+            seen.append("serial" if serial else numba.get_num_threads())
             return original(*args)
 
         return call
 
     model = cpfw.make_model("lorenz96", d_x=300, n_obs=2, rng=1)
     for name in ("l96_em_window", "l96_barrier_window", "l96_barrier_window_mixed"):
-        monkeypatch.setattr(l96, name, probe(getattr(l96, name)))
+        monkeypatch.setattr(l96, name, probe(getattr(l96, name), False))
+        monkeypatch.setattr(l96, name + "_serial", probe(getattr(l96, name + "_serial"), True))
     rng = np.random.default_rng(0)
     kernel = l96.Lorenz96EulerMaruyama(model)
     H, w = model.H, np.ones(model.d_y)
@@ -158,9 +160,11 @@ def test_lorenz96_windows_open_threads_only_for_enough_work(monkeypatch):
                     precision=prec,
                 )  # fmt: skip
         cpfw.simulate(model, rng=0)
-    assert seen[:2] == [1, TWO]
-    assert seen[2:6] == [1, TWO, 1, TWO]
-    assert set(seen[6:]) == {1}  # simulate: one particle a window
+    with thread_limit(1):  # one thread anyway (a harness cell): the serial twin
+        kernel.propagate(np.tile(model.x0, (20, 1)), 0.0, 0.1, rng)
+    assert seen[:2] == ["serial", TWO]
+    assert seen[2:6] == ["serial", TWO, "serial", TWO]
+    assert set(seen[6:]) == {"serial"}  # simulate: one particle a window; then one thread
 
 
 def test_openmp_threads_sleep_when_idle_unless_the_user_says_otherwise():

@@ -135,6 +135,58 @@ def test_fork_when_safe_spawn_otherwise_same_numbers_and_no_lock_in_the_child():
     assert res.returncode == 0 and res.stdout.strip().endswith("ok"), res.stderr
 
 
+LORENZ96_SCRIPT = textwrap.dedent(
+    """
+    from pathlib import Path
+    import numpy as np
+    import cpfw
+    from cpfw.harness import cell_keys, executors, load_spec, validate
+    from cpfw.harness.executors import fork_refusal, start_method
+    from cpfw.harness.warmup import warm_before_workers
+
+    # what compare() does in the calling process before its pool starts, for the paper's quick
+    # Fig. 1 spec: validate it (every model, with its spin-up) and warm the filters up
+    quick = load_spec(Path(executors.__file__).parent / "specs" / "erdogan2026_fig1_quick.toml")
+    validate(quick)
+    warm_before_workers(quick, cell_keys(quick), 1)
+    assert start_method() == "fork", fork_refusal()
+
+    SPEC = {
+        "seed": 3,
+        "n_runs": 4,
+        "model": {"name": "lorenz96", "d_x": 8, "n_obs": 3, "spinup": 1.0},
+        "filters": {
+            "PF": {"filter": "bootstrap", "N": 20},
+            "CPF": {"filter": "bootstrap", "N": 20, "constraint": "barrier"},
+        },
+    }
+    methods = []
+    pool_of = executors.process_pool
+
+    def recorded(*args, **kw):
+        pool = pool_of(*args, **kw)
+        methods.append(pool._mp_context.get_start_method())
+        return pool
+
+    executors.process_pool = recorded
+    forked = cpfw.compare(SPEC, executor="processes", max_workers=2, quiet=True)
+    assert methods == ["fork"], methods
+    serial = cpfw.compare(SPEC, executor="serial", quiet=True)
+    for v in ("nmse", "rmse", "ess", "crps", "coverage", "log_likelihood", "failed"):
+        assert np.array_equal(forked[v].values, serial[v].values, equal_nan=True), v
+    assert float(serial["nmse"].std()) > 0
+    print("ok")
+    """
+)
+
+
+def test_lorenz96_specs_fork_and_give_the_serial_numbers():
+    """Preparing a Lorenz-96 spec (the spin-ups, the warm-up) runs the kernels' serial twins and
+    leaves numba's threading layer down, so its workers are forked; same numbers as serial."""
+    res = _run(LORENZ96_SCRIPT)
+    assert res.returncode == 0 and res.stdout.strip().endswith("ok"), res.stderr
+
+
 def test_a_multithreaded_blas_means_spawn():
     """OpenBLAS on two threads has a second OS thread from numpy's import: not fork-safe."""
     script = "from cpfw.harness.executors import fork_refusal as f; print(repr(f()))"

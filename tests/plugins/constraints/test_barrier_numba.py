@@ -179,13 +179,15 @@ def test_guided_barrier_filter_takes_the_fused_path(setup, monkeypatch):
     calls = []
     from cpfw_plugins.models import lorenz96
 
-    orig = lorenz96.l96_barrier_window
+    def spy(orig):
+        def call(*args):
+            calls.append(args[-1].size)  # logw: N entries on the guided path
+            return orig(*args)
 
-    def spy(*args):
-        calls.append(args[-1].size)  # logw: N entries on the guided path
-        return orig(*args)
+        return call
 
-    monkeypatch.setattr(lorenz96, "l96_barrier_window", spy)
+    for name in ("l96_barrier_window", "l96_barrier_window_serial"):  # one tile: the serial twin
+        monkeypatch.setattr(lorenz96, name, spy(getattr(lorenz96, name)))
     bar = Barrier(as_proposal=True, defensive=0.0)  # the bare proposal: the fused kernel
     out = cpfw.make_filter("bootstrap", model, N=30, rng=1, constraint=bar).batch_filter(data["y"])
     assert calls and set(calls) == {30}
