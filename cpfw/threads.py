@@ -113,9 +113,10 @@ def launch_deferred() -> Iterator[None]:
 
     For the harness's throwaway JIT warm-up before worker processes are forked
     (docs/performance.md#per-cell-overhead): a process whose layer is up cannot fork workers that
-    run parallel kernels (GNU OpenMP is not fork-safe; numba ends such a child). A parallel kernel
-    called in the block still starts the layer itself, on numba's default thread count; the
-    numbers do not depend on it.
+    run parallel kernels (GNU OpenMP is not fork-safe; numba ends such a child). Kernels with a
+    serial twin run it in the block (:func:`serial_region`); another parallel kernel called in
+    the block still starts the layer itself, on numba's default thread count. The numbers do not
+    depend on it.
     """
     old = getattr(_local, "defer", False)
     _local.defer = True
