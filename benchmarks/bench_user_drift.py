@@ -8,7 +8,9 @@ Euler-Maruyama window since issue 23), the same with the drift written through a
 buffer as the built-in writes it, and ``user_sde`` with the first function run by the generic
 numpy kernel (``kernel="euler_maruyama"`` with ``fused=False``: the per-step Python loop, what a
 user drift cost before). Each runs the bootstrap PF (threads=1) in alternating rounds; printed are
-the median wall and CPU (``time.process_time``) ms per cycle and the ratios to the built-in.
+the median wall and the median and least CPU (``time.process_time``) ms per cycle over the rounds,
+the ratios to the built-in, and the load average (the machine's other work raises CPU time too
+when it shares a core).
 Then the same for the barrier CPF: the built-in's fused barrier kernel, user_sde's (the user drift
 fused into the barrier kernel with the built-in's products, dense H), and user_sde with the
 generic barrier drift. Target (issue 23): the fused user drift within 1.2x of the built-in, for
@@ -32,7 +34,7 @@ import numpy as np  # noqa: E402
 import cpfw  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
-from benchutil import cpu_name, cycle_times  # noqa: E402
+from benchutil import cpu_name, cycle_times, load_average  # noqa: E402
 
 
 @numba.njit
@@ -71,19 +73,32 @@ def filter_cycle(
 
 
 def report(title: str, got: dict[str, list], args) -> dict[str, float]:
-    """Print the median wall and CPU ms per cycle of each case and its CPU ratio to the first."""
+    """Print each case's median wall and its median and least CPU ms per cycle over the rounds
+    (each round's figure the median of its cycles), with the CPU ratios to the first case; the
+    least is the figure least raised by other work on a shared machine. Returns the median
+    ratios."""
     print(
         f"{title}, Lorenz-96 d_x = {args.d_x}, N = {args.N}, one thread, {cpu_name()}; "
-        f"ms per cycle, medians of {args.rounds} rounds x {args.cycles} cycles"
+        f"ms per cycle over {args.rounds} rounds x {args.cycles} cycles (load average "
+        f"{load_average()})"
     )
-    print(f"{'model':>30} {'wall':>8} {'CPU':>8} {'CPU / built-in':>15}")
-    base = float(np.median([c for _, c in next(iter(got.values()))]))
+    print(
+        f"{'model':>30} {'wall':>8} {'CPU':>8} {'CPU min':>8} {'CPU / built-in':>15} "
+        f"{'min / min':>10}"
+    )
+    first = next(iter(got.values()))
+    base = float(np.median([c for _, c in first]))
+    base_min = float(np.min([c for _, c in first]))
     out = {}
     for name, rows in got.items():
         wall = float(np.median([w for w, _ in rows]))
         cpu = float(np.median([c for _, c in rows]))
+        least = float(np.min([c for _, c in rows]))
         out[name] = cpu / base
-        print(f"{name:>30} {1e3 * wall:8.1f} {1e3 * cpu:8.1f} {cpu / base:15.2f}")
+        print(
+            f"{name:>30} {1e3 * wall:8.1f} {1e3 * cpu:8.1f} {1e3 * least:8.1f} "
+            f"{cpu / base:15.2f} {least / base_min:10.2f}"
+        )
     return out
 
 

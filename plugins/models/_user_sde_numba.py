@@ -5,12 +5,12 @@ scalar or diagonal, one numba call advances every particle over a whole observat
 particles spread over numba's threads (docs/performance.md#threads), instead of a Python loop that
 calls the drift once per step. The particles are cut into row blocks, one per thread; a block
 advances a few particles at a time over the whole window (their states stay in cache), calling
-the drift once per step on those rows. The double barrier kernel calls it on one row at a time,
-inside the pass that applies the step, after the products with H over the block; the mixed one
-holds the block particle-minor as the built-in does and calls it once per step on a row-major
-copy of the block (docs/performance.md#user-drift-barrier). Particle i draws its
-Gaussians from its stream ``states[i]`` in the order step, component, as the generic
-``euler_maruyama`` kernel draws them: both give the same numbers, for any thread count.
+the drift once per step on those rows. The barrier kernels call it once per step on the block's
+rows, after the products with H over the block: the double one on the block itself (row-major),
+the mixed one, which holds the block particle-minor as the built-in does, on a row-major copy
+(docs/performance.md#user-drift-barrier). Particle i draws its Gaussians from its stream
+``states[i]`` in the order step, component, as the generic ``euler_maruyama`` kernel draws them:
+both give the same numbers, for any thread count.
 
 The kernel closes over the user's function, so it is compiled once per drift and process (numba
 cannot cache a closure on disk); :func:`user_em_kernel` keeps one per drift.
@@ -188,13 +188,11 @@ def user_barrier_kernels(drift: Callable) -> tuple[Callable, Callable]:
     from ._lorenz96_numba import R_FLUSH, _barrier_force, _centre, _draws_minor, _expit
 
     @njit
-    def step_row(i, x, row, t, u, states, h, s, coef, vcoef, noise, logw):
-        """Row i: x_i += h (a(x_i, t) + coef u) + sqrt(h) s Z, the drift a evaluated on the
-        one-row buffer ``row``, u (d,) the row's barrier term zeta H^T W r; the Girsanov term
-        of v = vcoef u into ``logw``."""
+    def step_row(i, x, a, u, states, h, s, coef, vcoef, noise, logw):
+        """Row i: x_i += h (a_i + coef u) + sqrt(h) s Z, ``a`` (d,) the drift at the row's state
+        at the step's start, u (d,) the row's barrier term zeta H^T W r; the Girsanov term of
+        v = vcoef u into ``logw``."""
         d = x.shape[1]
-        row[0] = x[i]
-        a = drift(row, t)
         sq = np.sqrt(h)
         if noise:
             s0, s1, s2, s3 = states[i, 0], states[i, 1], states[i, 2], states[i, 3]
@@ -204,31 +202,34 @@ def user_barrier_kernels(drift: Callable) -> tuple[Callable, Callable]:
                     z, s0, s1, s2, s3 = std_normal(s0, s1, s2, s3)
                     v = vcoef[m] * u[m]
                     lw += sq * v * z + 0.5 * h * v * v
-                    x[i, m] += (a[0, m] + coef[m] * u[m]) * h + sq * (s[m] * z)
+                    x[i, m] += (a[m] + coef[m] * u[m]) * h + sq * (s[m] * z)
                 logw[i] -= lw
             else:
                 for m in range(d):
                     z, s0, s1, s2, s3 = std_normal(s0, s1, s2, s3)
-                    x[i, m] += (a[0, m] + coef[m] * u[m]) * h + sq * (s[m] * z)
+                    x[i, m] += (a[m] + coef[m] * u[m]) * h + sq * (s[m] * z)
             states[i, 0], states[i, 1], states[i, 2], states[i, 3] = s0, s1, s2, s3
         else:
             for m in range(d):
-                x[i, m] += (a[0, m] + coef[m] * u[m]) * h
+                x[i, m] += (a[m] + coef[m] * u[m]) * h
 
     @njit
     def double_tile(x, states, n_steps, t0, h, s, H, HT, w, c0, c1, coef, vcoef, k, p, noise, lw):
+        """One row block's window, row-major: the two products with H over the block, the
+        drift called once per step on the block's rows (their states at the step's start),
+        then each row's draws and update."""
         n, d = x.shape
         d_o = H.shape[0]
         Q = np.empty((n, d_o))
         R = np.empty((n, d_o))
         U = np.empty((n, d))
         c = np.empty(d_o)
-        row = np.empty((1, d))
         for j in range(n_steps):
             _centre(c, c0, c1, j / n_steps)
             _barrier_force(x, HT, H, w, c, 1.0, k, p, Q, R, U)  # zeta H^T W (c - H x)
+            a = drift(x, t0 + j * h)
             for i in range(n):
-                step_row(i, x, row, t0 + j * h, U[i], states, h, s, coef, vcoef, noise, lw)
+                step_row(i, x, a[i], U[i], states, h, s, coef, vcoef, noise, lw)
 
     @njit(parallel=True)
     def double(x, n_steps, t0, h, s, H, w, c0, c1, coef, vcoef, k, p, states, noise, n_tiles, logw):
