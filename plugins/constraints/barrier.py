@@ -151,7 +151,7 @@ class Barrier(ConstraintBase):
         1e-8 typically and 1e-5 at worst in r, far below the Euler-Maruyama error and below the
         spread the stiff switch (k = 100, mu = 50) already gives any two orderings of the double
         sums (~2e-4 on paths). "auto": mixed when every row has a dominant entry,
-        ``max|E| <= 1e-2 min|D|`` (true for that H), and H has at least 45,000 entries (d_x >= 275
+        ``max|E| <= 1e-2 min|D|`` (true for that H), and H has at least 6,000 entries (d_x >= 100
         for the paper's d_y = 3 d_x / 5), where mixed is the faster; else double.
     tame : bool
         True (default): each window steps with mu_h = mu min(1, 1 / kappa),

@@ -81,9 +81,12 @@ def split_dominant(H: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, b
 
 
 #: Smallest H (d_o x d_x entries) for which "auto" takes the mixed kernel: below it the float32
-#: conversions cost more than the faster products save (measured crossover on 2 cores, N = 100:
-#: 37,500 entries double 45.6 vs mixed 48.6 ms a cycle; 54,000 entries 61.2 vs 49.8 ms).
-MIXED_MIN_SIZE = 45_000
+#: conversions cost as much as the faster products save. Measured crossover of the particle-minor
+#: kernels (2-core Intel Xeon @ 2.00GHz, N = 100, one thread, CPU ms a CPF cycle, min of 5
+#: interleaved rounds, paper's H): 48 x 80 = 3,840 entries double 12.5 vs mixed 12.9 (a tie);
+#: 6,000 (d_x = 100) 18.1 vs 14.4; 13,500 (150) 54.6 vs 27.4; 24,000 (200) 54.4 vs 39.1;
+#: 37,500 (250) 80.5 vs 60.7 (docs/performance.md#speed).
+MIXED_MIN_SIZE = 6_000
 
 
 def resolve_precision(precision: str, H: np.ndarray) -> str:

@@ -52,6 +52,15 @@ def test_split_and_auto_choice(setup):
     assert resolve_precision("auto", model.H) == "double"  # 24 x 40: too small
     big = cpfw.make_model("lorenz96", d_x=400, n_obs=1, spinup=0, x0=np.zeros(400), rng=0).H
     assert big.size >= MIXED_MIN_SIZE and resolve_precision("auto", big) == "mixed"
+    # the measured crossover (docs/performance.md#speed): a tie at d_x = 80, mixed from d_x = 100
+    at = {
+        d: cpfw.make_model("lorenz96", d_x=d, n_obs=1, spinup=0, x0=np.zeros(d), rng=0).H
+        for d in (80, 100)
+    }
+    assert (
+        resolve_precision("auto", at[80]) == "double"
+        and resolve_precision("auto", at[100]) == "mixed"
+    )
     assert resolve_precision("double", model.H) == "double"
     dense = np.random.default_rng(0).normal(size=model.H.shape)  # no dominant entry per row
     assert not split_dominant(dense)[3] and resolve_precision("auto", dense) == "double"
