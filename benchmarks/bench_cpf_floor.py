@@ -7,11 +7,12 @@ over the particles) and d_x Gaussian draws; everything else (residuals, J, the s
 the update) is O(N (d_x + d_y)) per step. The *floor* of a window is what cannot be avoided: the
 two products per step at the kernel's precision (float32 for the E part of H = D + E, as the
 default ``precision="auto"`` takes at d_x = 400; double below its threshold), timed here as the
-same BLAS calls the kernel makes over the same tile (float32 ``E X^T`` and ``E^T R^T`` in the
-mixed kernel's particle-minor layout), plus the N d_x draws per step from the same per-particle
-streams. A second floor counts the same flops at the rate of one large product (a 2000^3 sgemm,
+same calls the kernel makes over the same tile (float32 ``E X^T`` and ``E^T R^T`` in the mixed
+kernel's particle-minor layout: the packed micro-kernel where the CPU has AVX-512, else BLAS;
+the same products through BLAS are printed beside them), plus the N d_x draws per step from the
+same per-particle streams. A second floor counts the same flops at the rate of one large product (a 2000^3 sgemm,
 or dgemm for the double kernel, measured here): the *peak floor*; the products' share of that
-rate is the fraction of peak the kernel's BLAS calls reach. The benchmark prints the CPF cycle
+rate is the fraction of peak the kernel's products reach. The benchmark prints the CPF cycle
 (predict + update of the bootstrap PF with the default barrier, one thread), both floors and the
 ratios. Every time is CPU time (``time.process_time``, one thread) beside the CPF's wall time;
 rounds alternate the measurements so that a busy machine slows all of them alike; the medians are
@@ -31,6 +32,12 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 from cpfw_plugins.models._lorenz96_numba import draw_normals  # noqa: E402
+from cpfw_plugins.models._sgemm_packed import (  # noqa: E402
+    AVAILABLE,
+    gemm_packed,
+    pack_rows,
+    padded_rows,
+)
 from cpfw_plugins.models.lorenz96 import resolve_precision, split_dominant  # noqa: E402
 from numba import njit  # noqa: E402
 
@@ -50,6 +57,21 @@ def _products(A, B, C, A2, B2, C2, n_steps):
         np.dot(A2, B2, C2)
 
 
+@njit(cache=False)
+def _products_packed(Ap, B, C, Ap2, B2, C2, n_steps):
+    """The same with A and A2 packed (the mixed kernel's products where the CPU has AVX-512)."""
+    for _ in range(n_steps):
+        gemm_packed(Ap, B, C)
+        gemm_packed(Ap2, B2, C2)
+
+
+def _cpu(f, *args) -> float:
+    f(*args[:-1], 1)
+    t = time.process_time()
+    f(*args)
+    return time.process_time() - t
+
+
 def large_gemm_rate(dtype, n: int = 2000) -> float:
     """FLOP per CPU second of one n^3 matrix product in ``dtype`` (best of three)."""
     rng = np.random.default_rng(0)
@@ -64,9 +86,10 @@ def large_gemm_rate(dtype, n: int = 2000) -> float:
     return 2.0 * n**3 / best
 
 
-def floor_parts(model, N: int, n_steps: int) -> tuple[float, float, str, float]:
-    """CPU seconds of one window's products and of its draws, the precision the kernel takes,
-    and the products' flops."""
+def floor_parts(model, N: int, n_steps: int) -> tuple[float, float, str, float, float]:
+    """CPU seconds of one window's products (as the kernel computes them) and of its draws, the
+    precision the kernel takes, the products' flops, and the CPU seconds of the same products
+    through BLAS."""
     H = model.H
     prec = resolve_precision("auto", H)
     dtype = np.float32 if prec == "mixed" else np.float64
@@ -82,16 +105,20 @@ def floor_parts(model, N: int, n_steps: int) -> tuple[float, float, str, float]:
         X = rng.standard_normal((N, d)).astype(dtype)
         R = rng.standard_normal((N, d_o)).astype(dtype)
         ops = (X, ETd, np.empty((N, d_o), dtype), R, Ed, np.empty((N, d), dtype))
-    _products(*ops, 1)
-    t = time.process_time()
-    _products(*ops, n_steps)
-    t_prod = time.process_time() - t
+    t_blas = _cpu(_products, *ops, n_steps)
+    t_prod = t_blas
+    if prec == "mixed" and AVAILABLE:
+        packed = (
+            pack_rows(Ed), XT, np.empty((padded_rows(d_o), N), dtype),
+            pack_rows(ETd), RT, np.empty((padded_rows(d), N), dtype),
+        )  # fmt: skip
+        t_prod = _cpu(_products_packed, *packed, n_steps)
     states = particle_streams(rng, N)
     draw_normals(states, 10)
     t = time.process_time()
     draw_normals(states, n_steps * d)
     t_draw = time.process_time() - t
-    return t_prod, t_draw, prec, 4.0 * N * d * d_o * n_steps
+    return t_prod, t_draw, prec, 4.0 * N * d * d_o * n_steps, t_blas
 
 
 def cpf_cycle(model, y, N: int, cycles: int, seed: int, threads: int = 1) -> tuple[float, float]:
@@ -122,7 +149,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     )
     print(
         f"{'d_x':>5} {'d_y':>4} {'precision':>9} {'CPF':>8} {'(wall)':>8} {'products':>9} "
-        f"{'GFLOP/s':>8} {'of peak':>8} {'draws':>7} {'floor':>8} {'CPF/floor':>9} "
+        f"{'GFLOP/s':>8} {'of peak':>8} {'(BLAS)':>7} {'draws':>7} {'floor':>8} {'CPF/floor':>9} "
         f"{'peak floor':>10} {'CPF/peak floor':>14}"
     )
     rows = []
@@ -130,14 +157,15 @@ def main(argv: list[str] | None = None) -> list[dict]:
         model = cpfw.make_model("lorenz96", d_x=d, n_obs=args.cycles + 1, rng=0)
         y = cpfw.simulate(model, rng=1)["y"].values[1:]
         n_steps = model.n_steps(0.0, float(model.times[1] - model.times[0]))
-        cpf, wall, prod, draw = [], [], [], []
+        cpf, wall, prod, draw, blas = [], [], [], [], []
         for r in range(args.rounds):
             w, c = cpf_cycle(model, y, args.N, args.cycles, seed=2 + r)
             cpf.append(c)
             wall.append(w)
-            p, dr, prec, flops = floor_parts(model, args.N, n_steps)
+            p, dr, prec, flops, bl = floor_parts(model, args.N, n_steps)
             prod.append(p)
             draw.append(dr)
+            blas.append(bl)
         row = {
             "d_x": d,
             "d_y": model.d_y,
@@ -146,11 +174,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
             "cpf_wall_ms": 1e3 * float(np.median(wall)),
             "products_ms": 1e3 * float(np.median(prod)),
             "draws_ms": 1e3 * float(np.median(draw)),
+            "blas_ms": 1e3 * float(np.median(blas)),
             "flops": flops,
             "peak_flops": peak[prec],
         }
         row["gflops"] = flops / row["products_ms"] / 1e6
         row["of_peak"] = flops / row["products_ms"] / 1e-3 / peak[prec]
+        row["blas_of_peak"] = flops / row["blas_ms"] / 1e-3 / peak[prec]
         row["floor_ms"] = row["products_ms"] + row["draws_ms"]
         row["ratio"] = row["cpf_ms"] / row["floor_ms"]
         row["peak_floor_ms"] = 1e3 * flops / peak[prec] + row["draws_ms"]
@@ -159,11 +189,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
         print(
             f"{d:5d} {row['d_y']:4d} {prec:>9} {row['cpf_ms']:8.1f} {row['cpf_wall_ms']:8.1f} "
             f"{row['products_ms']:9.1f} {row['gflops']:8.1f} {row['of_peak']:8.0%} "
+            f"{row['blas_of_peak']:7.0%} "
             f"{row['draws_ms']:7.1f} {row['floor_ms']:8.1f} {row['ratio']:9.2f} "
             f"{row['peak_floor_ms']:10.1f} {row['peak_ratio']:14.2f}"
         )
     print(
-        "floor: the kernel's own products over the tile + the draws; peak floor: the same flops "
+        "floor: the kernel's own products over the tile + the draws ((BLAS): the same products "
+        "through BLAS, fraction of peak); peak floor: the same flops "
         "at the large product's rate + the draws (issue target: CPF / peak floor <= 1.2 at d_x = 400)"
     )
     print(f"load average {benchutil.load_average()}")

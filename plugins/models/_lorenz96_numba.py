@@ -19,6 +19,8 @@ from numba import prange
 from cpfw._jitcache import njit_cached
 from cpfw.streams import std_normal
 
+from ._sgemm_packed import MR, gemm_packed
+
 #: Fewest particles in a barrier tile: BLAS products over fewer rows lose more speed (measured on 2
 #: cores, d_x = 400, float32: 79 GFLOP/s over 100 rows, 60 over 50, 34 over 16) than a thread gains.
 TILE_ROWS = 64
@@ -279,8 +281,9 @@ def l96_barrier_window(
 
 @njit_cached
 def _mixed_tile(
-    x, states, n_steps, h, F, sigma, col, dval, E32, ET32, w, c0, c1, coef, k, p, noise, logw
-):
+    x, states, n_steps, h, F, sigma, col, dval, E32, ET32, Ep, ETp, w, c0, c1, coef, k, p, noise,
+    logw,
+):  # fmt: skip
     """One tile's window of :func:`l96_barrier_window_mixed` (x, states, logw: the tile's rows).
 
     The tile's states are held particle-minor, ``XT[m, i] = x[i, m]`` (d, n), so that every pass
@@ -291,20 +294,26 @@ def _mixed_tile(
     Each particle's arithmetic is that of the row-wise form, term for term and in the same order
     (J summed over o in order, the drift, then E^T R, then D^T R); only the float32 products'
     rounding depends on the layout. Particle i draws its step's d Gaussians from ``states[i]``
-    in order m, as every kernel here.
+    in order m, as every kernel here. With ``Ep``, ``ETp`` (E and E^T packed once,
+    :func:`~cpfw_plugins.models._sgemm_packed.pack_rows`) the products run the packed
+    micro-kernel (:func:`~cpfw_plugins.models._sgemm_packed.gemm_packed`, QT and UT padded to
+    whole row blocks), otherwise (both empty) BLAS.
     """
     n, d = x.shape
     d_o = col.size
+    packed = Ep.shape[0] > 0
+    rows_q = -(-d_o // MR) * MR if packed else d_o
+    rows_u = -(-d // MR) * MR if packed else d
     XT = np.empty((d, n))
     X32 = np.empty((d, n), dtype=np.float32)
     for i in range(n):
         for m in range(d):
             XT[m, i] = x[i, m]
             X32[m, i] = x[i, m]
-    QT = np.empty((d_o, n), dtype=np.float32)
+    QT = np.empty((rows_q, n), dtype=np.float32)
     RT = np.empty((d_o, n))
     R32 = np.empty((d_o, n), dtype=np.float32)
-    UT = np.empty((d, n), dtype=np.float32)
+    UT = np.empty((rows_u, n), dtype=np.float32)
     A = np.empty((d, n))
     ZT = np.empty((d, n))
     J = np.empty(n)
@@ -316,7 +325,10 @@ def _mixed_tile(
     sq = sigma * np.sqrt(h)
     for j in range(n_steps):
         _centre(c, c0, c1, j / n_steps)
-        np.dot(E32, X32, QT)
+        if packed:
+            gemm_packed(Ep, X32, QT)
+        else:
+            np.dot(E32, X32, QT)
         J[:] = 0.0
         for o in range(d_o):  # r = c - D x - E x, J = sum_o w_o r_o^2 in order o
             co, dv, wo = c[o], dval[o], w[o]
@@ -337,7 +349,10 @@ def _mixed_tile(
                 v = zeta[i] * ro[i]
                 ro[i] = v
                 r32[i] = v if abs(v) >= R_FLUSH else 0.0
-        np.dot(ET32, R32, UT)
+        if packed:
+            gemm_packed(ETp, R32, UT)
+        else:
+            np.dot(ET32, R32, UT)
         if noise:
             _draws_minor(states, ZT)
         if girsanov:  # u = E^T R + D^T R alone, then its Girsanov term and a + u
@@ -389,14 +404,15 @@ def _mixed_tile(
 
 @njit_cached(parallel=True)
 def l96_barrier_window_mixed(
-    x, n_steps, h, F, sigma, col, dval, E32, ET32, w, c0, c1, coef, k, p, states, noise, n_tiles,
-    logw,
+    x, n_steps, h, F, sigma, col, dval, E32, ET32, Ep, ETp, w, c0, c1, coef, k, p, states, noise,
+    n_tiles, logw,
 ):  # fmt: skip
     """:func:`l96_barrier_window` with H = D + E split, the E products in float32.
 
     D keeps one entry per row, ``dval[o]`` at column ``col[o]``; E (``E32`` (d_o, d), ``ET32``
-    its transpose, float32, zero at the D entries) is the rest. Per step, in double except the
-    two float32 matrix products over the tile:
+    its transpose, float32, zero at the D entries) is the rest; ``Ep``, ``ETp`` are E and E^T
+    packed for the micro-kernel (``_sgemm_packed.pack_rows``), or both empty ((0, 0, MR)) for
+    BLAS products. Per step, in double except the two float32 matrix products over the tile:
 
         r = c - D x - E x,   J = 1/2 sum_o w_o r_o^2,   R = coef expit(k (J - p)) W r,
         u = D^T R + E^T R,
@@ -411,8 +427,8 @@ def l96_barrier_window_mixed(
         b = (t + 1) * n // n_tiles
         lw = logw[a:b] if logw.size else logw
         _mixed_tile(
-            x[a:b], states[a:b], n_steps, h, F, sigma, col, dval, E32, ET32, w, c0, c1, coef, k,
-            p, noise, lw,
+            x[a:b], states[a:b], n_steps, h, F, sigma, col, dval, E32, ET32, Ep, ETp, w, c0, c1,
+            coef, k, p, noise, lw,
         )  # fmt: skip
 
 

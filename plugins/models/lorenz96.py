@@ -44,6 +44,8 @@ from ._lorenz96_numba import (
     l96_em_window,
     l96_rk4_window,
 )
+from ._sgemm_packed import AVAILABLE as PACKED_SGEMM
+from ._sgemm_packed import MR, pack_rows
 
 PRECISIONS = ("auto", "double", "mixed")
 #: "auto" takes the mixed path when max|E| <= DOMINANCE * min|D| (see :func:`split_dominant`).
@@ -126,6 +128,24 @@ def barrier_operator(cache: dict, H: np.ndarray, precision: str) -> tuple[str, t
         cache.clear()
     cache[key] = (H, prepared)
     return prepared
+
+
+def packed_operands(cache: dict, E32: np.ndarray, ET32: np.ndarray, packed: bool = PACKED_SGEMM):
+    """E and E^T packed once for the mixed kernel's micro-kernel products (``_sgemm_packed``),
+    kept in ``cache`` beside :func:`barrier_operator`'s entries; both empty ((0, 0, MR)), so that
+    the kernel calls BLAS, where ``packed`` is False (no AVX-512 on this CPU)."""
+    if not packed:
+        empty = np.zeros((0, 0, MR), dtype=np.float32)
+        return empty, empty
+    key = ("packed", id(E32))
+    got = cache.get(key)
+    if got is not None and got[0] is E32:
+        return got[1]
+    ops = (pack_rows(E32), pack_rows(ET32))
+    if len(cache) >= 64:
+        cache.clear()
+    cache[key] = (E32, ops)
+    return ops
 
 
 def check_window_steps_spinup(spinup: float, h: float) -> None:
@@ -414,7 +434,7 @@ class Lorenz96EulerMaruyama:
 
     def __init__(self, model: Lorenz96):
         self.model = model
-        self._operators: dict[tuple[int, str], tuple[np.ndarray, tuple]] = {}
+        self._operators: dict[tuple, tuple[np.ndarray, tuple]] = {}
 
     def propagate(
         self,
@@ -483,6 +503,8 @@ class Lorenz96EulerMaruyama:
         kind, ops = self._barrier_operator(H, precision)
         if guided and kind == "csr":
             kind, ops = "double", (np.ascontiguousarray(H, dtype=np.float64),)
+        if kind == "mixed":  # + E and E^T packed once (docs/performance.md#speed)
+            ops = (*ops, *packed_operands(self._operators, ops[2], ops[3]))
         tail = (
             np.ascontiguousarray(w, dtype=np.float64),
             np.ascontiguousarray(c_start, dtype=np.float64),

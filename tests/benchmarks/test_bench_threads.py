@@ -30,6 +30,7 @@ def test_bench_cpf_floor_runs_small(capsys):
     assert row["floor_ms"] == row["products_ms"] + row["draws_ms"]
     assert row["ratio"] == row["cpf_ms"] / row["floor_ms"] > 0
     assert row["precision"] == "double"  # a small H takes the double kernel
+    assert row["blas_ms"] == row["products_ms"] > 0  # whose products are BLAS's
     # the peak floor: the same flops at the large product's rate, plus the draws
     peak_ms = 1e3 * row["flops"] / row["peak_flops"]
     assert row["peak_floor_ms"] == peak_ms + row["draws_ms"]

@@ -17,7 +17,9 @@ from cpfw_plugins.models._lorenz96_numba import (
 )
 from cpfw_plugins.models.lorenz96 import (
     MIXED_MIN_SIZE,
+    PACKED_SGEMM,
     l96_drift,
+    packed_operands,
     resolve_precision,
     split_dominant,
 )
@@ -159,13 +161,17 @@ def test_noise_on_mixed_same_law_as_double(setup):
     np.testing.assert_array_equal(b.x, c.x)
 
 
+@pytest.mark.parametrize("packed", [True, False])
 @pytest.mark.parametrize("guided", [False, True])
-def test_mixed_window_step_matches_row_major_reference(setup, guided):
+def test_mixed_window_step_matches_row_major_reference(setup, guided, packed):
     """One step of the particle-minor mixed kernel against the row-wise numpy step with double
     products, within the float32 bound of the drift (times h), for particles on both sides of
     the switch: particle 0 sits deep inside it (zeta ~ 1e-40, its R below R_FLUSH, so its
     float32 copy is dropped: that share of E^T R, at most R_FLUSH d_o max|E|, joins the bound).
-    The draws are those of the particle's stream, in order m; guided adds the Girsanov term."""
+    The draws are those of the particle's stream, in order m; guided adds the Girsanov term.
+    ``packed``: the products by the packed micro-kernel (E packed once), else by BLAS."""
+    if packed and not PACKED_SGEMM:
+        pytest.skip("the packed micro-kernel needs AVX-512 (BLAS runs instead)")
     model, _, _, x, window = setup
     n, d = x.shape
     H = model.H
@@ -183,9 +189,11 @@ def test_mixed_window_step_matches_row_major_reference(setup, guided):
     fill_normals(states.copy(), Z)
     got = x.copy()
     logw = np.zeros(n if guided else 0)
+    Ep, ETp = packed_operands({}, E32, ET32, packed=packed)
+    assert Ep.shape[0] == (3 if packed else 0)  # 24 rows of E in blocks of 8, or BLAS
     l96_barrier_window_mixed(
-        got, 1, h, model.F, sigma, col, dval, E32, ET32, w, c, c, coef, k, p, states, True, 1,
-        logw,
+        got, 1, h, model.F, sigma, col, dval, E32, ET32, Ep, ETp, w, c, c, coef, k, p, states,
+        True, 1, logw,
     )  # fmt: skip
     zeta = expit(k * (0.5 * J - p))
     assert zeta[0] < 1e-39 and zeta.max() > 0.5  # both sides of the switch

@@ -1,0 +1,250 @@
+"""A float32 matrix product with the fixed factor packed once (docs/performance.md#speed).
+
+The mixed barrier kernels multiply a fixed matrix A (the E part of H = D + E, or its transpose)
+by a varying block B (the particles' states or residuals, particle-minor) twice per Euler step.
+A BLAS ``sgemm`` repacks A on every call (OpenBLAS's ``sgemm_itcopy``) and runs its kernels
+over K in one pass, so the panel of B it reuses falls out of the L1 cache. Here A is packed once
+(:func:`pack_rows`: row blocks of ``MR`` rows, K-major), and :func:`gemm_packed` runs a
+register-blocked micro-kernel over it: an ``MR`` x ``16 NV`` block of C held in vector registers,
+one broadcast of A and ``NV`` loads of B per step k (B row-major, its columns the vector lanes,
+the last panel masked), K in blocks of ``KC`` so that the B panel stays in L1.
+
+The micro-kernel is written as LLVM vector IR (``<16 x float>`` and ``llvm.fma``) through a numba
+intrinsic, so it compiles where numba compiles, cached with the kernel. Every C entry is one
+chain of float32 fused multiply-adds over k = 0, 1, ..., K - 1 in order, whatever the block sizes,
+the panel or the number of columns (a block of K continues the previous block's chain from its
+float32 value in C): particle i's column of C depends only on its own column of B, and its error
+is within the sequential float32 bound K eps sum_k |a_k b_k| (plus one rounding per product).
+
+:data:`AVAILABLE` is False where the CPU has no AVX-512 (the 24 accumulators of the micro-kernel
+fit AVX-512's 32 vector registers, not AVX2's 16); callers then use BLAS.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+from cpfw._jitcache import njit_cached
+
+#: Rows of A in a packed block (broadcast), vectors of 16 columns of B in a panel, the K block
+#: and the row blocks of a chunk of C. Measured on the 2-core Intel Xeon kind (AVX-512), float32,
+#: N = 100 columns: 8 x 48 with KC = 64 beat 8 x 32, 12 x 32 and 6 x 48 and KC = 32, 96, 128 at
+#: d = 400; chunks of 16 blocks (128 rows) keep d = 1600's C in L2 and change nothing at 400.
+MR = 8
+NV = 3
+KC = 64
+MC = 16
+_W = 16 * NV
+
+_F32 = ir.FloatType()
+_I64 = ir.IntType(64)
+_I32 = ir.IntType(32)
+_VEC = ir.VectorType(_F32, 16)
+_MASK = ir.VectorType(ir.IntType(1), 16)
+
+
+def _host_has_avx512() -> bool:
+    from numba.core import config
+
+    if config.CPU_FEATURES:  # numba told to compile for other features than the host's
+        return "+avx512f" in config.CPU_FEATURES
+    if config.CPU_NAME and config.CPU_NAME not in ("host", "native"):
+        return False
+    import llvmlite.binding as llvm
+
+    return bool(llvm.get_host_cpu_features().get("avx512f", False))
+
+
+AVAILABLE = _host_has_avx512()
+
+
+def _micro_kernel(nv: int, masked: bool, accumulate: bool):
+    """The intrinsic C[0:MR, 0:16 nv] (=|+=) Ap[0:K, 0:MR]^T B[0:K, 0:16 nv].
+
+    Arguments (all intp): addresses of Ap (K x MR floats, K-major), B and C (row strides ``ldb``
+    and ``ldc`` floats), K, ldb, ldc and ``mask``: with ``masked``, the lanes of the last vector
+    that exist (bit l for lane l); ``accumulate`` starts from C instead of 0.
+    """
+
+    @intrinsic
+    def kernel(typingctx, ap, b, c, k, ldb, ldc, mask):
+        sig = types.void(*(types.intp,) * 7)
+
+        def codegen(context, builder, signature, args):
+            ap_, b_, c_, k_, ldb_, ldc_, mask_ = args
+            ptr = ir.PointerType()
+            mod = builder.module
+            fma = cgutils.get_or_insert_function(
+                mod, ir.FunctionType(_VEC, [_VEC, _VEC, _VEC]), "llvm.fma.v16f32"
+            )
+            mload = cgutils.get_or_insert_function(
+                mod, ir.FunctionType(_VEC, [ptr, _I32, _MASK, _VEC]), "llvm.masked.load.v16f32.p0"
+            )
+            mstore = cgutils.get_or_insert_function(
+                mod,
+                ir.FunctionType(ir.VoidType(), [_VEC, ptr, _I32, _MASK]),
+                "llvm.masked.store.v16f32.p0",
+            )
+            apf, bf, cf = (builder.inttoptr(v, ptr) for v in (ap_, b_, c_))
+            lanes = builder.bitcast(builder.trunc(mask_, ir.IntType(16)), _MASK)
+            zero = ir.Constant(_VEC, [0.0] * 16)
+            align = ir.Constant(_I32, 4)
+
+            def c_ptr(r, v):
+                off = builder.add(
+                    builder.mul(ir.Constant(_I64, r), ldc_), ir.Constant(_I64, 16 * v)
+                )
+                return builder.gep(cf, [off], source_etype=_F32)
+
+            def load(p, last):
+                if masked and last:
+                    return builder.call(mload, [p, align, lanes, zero])
+                return builder.load(p, typ=_VEC, align=4)
+
+            init = [
+                [load(c_ptr(r, v), v == nv - 1) if accumulate else zero for v in range(nv)]
+                for r in range(MR)
+            ]
+            pre = builder.block
+            loop = builder.append_basic_block("mk.loop")
+            done = builder.append_basic_block("mk.done")
+            builder.cbranch(builder.icmp_signed(">", k_, ir.Constant(_I64, 0)), loop, done)
+            builder.position_at_end(loop)
+            kk = builder.phi(_I64)
+            kk.add_incoming(ir.Constant(_I64, 0), pre)
+            acc = [[builder.phi(_VEC) for _ in range(nv)] for _ in range(MR)]
+            for r in range(MR):
+                for v in range(nv):
+                    acc[r][v].add_incoming(init[r][v], pre)
+            brow = builder.mul(kk, ldb_)
+            bv = [
+                load(
+                    builder.gep(
+                        bf, [builder.add(brow, ir.Constant(_I64, 16 * v))], source_etype=_F32
+                    ),
+                    v == nv - 1,
+                )
+                for v in range(nv)
+            ]
+            arow = builder.mul(kk, ir.Constant(_I64, MR))
+            splat = ir.Constant(ir.VectorType(_I32, 16), [0] * 16)
+            new = []
+            for r in range(MR):
+                pa = builder.gep(apf, [builder.add(arow, ir.Constant(_I64, r))], source_etype=_F32)
+                a = builder.insert_element(
+                    ir.Constant(_VEC, ir.Undefined), builder.load(pa, typ=_F32, align=4),
+                    ir.Constant(_I32, 0),
+                )  # fmt: skip
+                a = builder.shuffle_vector(a, ir.Constant(_VEC, ir.Undefined), splat)
+                new.append([builder.call(fma, [a, bv[v], acc[r][v]]) for v in range(nv)])
+            knext = builder.add(kk, ir.Constant(_I64, 1))
+            kk.add_incoming(knext, loop)
+            for r in range(MR):
+                for v in range(nv):
+                    acc[r][v].add_incoming(new[r][v], loop)
+            builder.cbranch(builder.icmp_signed("<", knext, k_), loop, done)
+            builder.position_at_end(done)
+            out = [[builder.phi(_VEC) for _ in range(nv)] for _ in range(MR)]  # phis first
+            for r in range(MR):
+                for v in range(nv):
+                    out[r][v].add_incoming(init[r][v], pre)
+                    out[r][v].add_incoming(new[r][v], loop)
+            for r in range(MR):
+                for v in range(nv):
+                    if masked and v == nv - 1:
+                        builder.call(mstore, [out[r][v], c_ptr(r, v), align, lanes])
+                    else:
+                        builder.store(out[r][v], c_ptr(r, v), align=4)
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    return kernel
+
+
+_full = _micro_kernel(NV, False, False)
+_full_acc = _micro_kernel(NV, False, True)
+_tail1 = _micro_kernel(1, True, False)
+_tail1_acc = _micro_kernel(1, True, True)
+_tail2 = _micro_kernel(2, True, False)
+_tail2_acc = _micro_kernel(2, True, True)
+_tail3 = _micro_kernel(3, True, False)
+_tail3_acc = _micro_kernel(3, True, True)
+
+
+def pack_rows(A: np.ndarray) -> np.ndarray:
+    """A (M, K) packed for :func:`gemm_packed`: (ceil(M / MR), K, MR) float32, block b holding
+    rows b MR .. b MR + MR - 1 K-major, the rows past M zero."""
+    A = np.asarray(A, dtype=np.float32)
+    m, k = A.shape
+    nb = -(-m // MR)
+    Ap = np.zeros((nb * MR, k), dtype=np.float32)
+    Ap[:m] = A
+    return np.ascontiguousarray(Ap.reshape(nb, MR, k).transpose(0, 2, 1))
+
+
+def padded_rows(m: int) -> int:
+    """Rows of the C that :func:`gemm_packed` writes for an A of ``m`` rows (m rounded up to MR)."""
+    return -(-m // MR) * MR
+
+
+@njit_cached
+def _rows_contiguous(a):
+    """Rows of ``a`` (2-D float32) adjacent and each contiguous (a size-1 axis's stride is free)."""
+    m, n = a.shape
+    return (n <= 1 or a.strides[1] == 4) and (m <= 1 or a.strides[0] == 4 * n)
+
+
+@njit_cached
+def gemm_packed(Ap, B, C):
+    """C = A B in float32 for A packed by :func:`pack_rows`: Ap (nb, K, MR), B (K, N) and C
+    (nb MR, N) C-contiguous float32 (C's rows past A's are written too). Raises on other shapes."""
+    nb, K, mr = Ap.shape
+    N = B.shape[1]
+    if mr != MR or B.shape[0] != K or C.shape[0] != nb * MR or C.shape[1] != N:
+        raise ValueError("gemm_packed: shapes do not match")
+    if K == 0:
+        C[:] = 0.0
+        return
+    if not (_rows_contiguous(B) and _rows_contiguous(C)):
+        raise ValueError("gemm_packed: B and C must be C-contiguous")
+    ldb = B.shape[1]
+    ldc = C.shape[1]
+    a0 = Ap.ctypes.data
+    b0 = B.ctypes.data
+    c0 = C.ctypes.data
+    nfull = N // _W
+    rem = N - _W * nfull
+    tv = (rem + 15) // 16  # vectors of the last, partial panel
+    mask = (1 << (rem - 16 * (tv - 1))) - 1 if rem else 0
+    for first in range(0, nb, MC):  # row chunks: the chunk of C stays in L2
+        for k0 in range(0, K, KC):
+            kc = min(KC, K - k0)
+            for j in range(nfull + (rem > 0)):
+                pb = b0 + (k0 * ldb + j * _W) * 4
+                for blk in range(first, min(nb, first + MC)):
+                    pa = a0 + (blk * K + k0) * MR * 4
+                    pc = c0 + (blk * MR * ldc + j * _W) * 4
+                    if j < nfull:
+                        if k0 == 0:
+                            _full(pa, pb, pc, kc, ldb, ldc, 0)
+                        else:
+                            _full_acc(pa, pb, pc, kc, ldb, ldc, 0)
+                    elif tv == 1:
+                        if k0 == 0:
+                            _tail1(pa, pb, pc, kc, ldb, ldc, mask)
+                        else:
+                            _tail1_acc(pa, pb, pc, kc, ldb, ldc, mask)
+                    elif tv == 2:
+                        if k0 == 0:
+                            _tail2(pa, pb, pc, kc, ldb, ldc, mask)
+                        else:
+                            _tail2_acc(pa, pb, pc, kc, ldb, ldc, mask)
+                    elif k0 == 0:
+                        _tail3(pa, pb, pc, kc, ldb, ldc, mask)
+                    else:
+                        _tail3_acc(pa, pb, pc, kc, ldb, ldc, mask)
