@@ -10,7 +10,7 @@ import numba
 import numpy as np
 import pytest
 from cpfw_plugins.models import _lorenz96_numba as K
-from cpfw_plugins.models.lorenz96 import barrier_operator, split_dominant
+from cpfw_plugins.models.lorenz96 import barrier_operator, packed_operands, split_dominant
 
 import cpfw
 from cpfw.streams import particle_streams
@@ -80,7 +80,8 @@ def test_serial_barrier_windows_are_the_parallel_ones_bit_for_bit(kind, guided, 
         assert got_kind == "csr"
     elif kind == "mixed":
         col, dval, E, _ = split_dominant(H)
-        ops = (col, dval, E.astype(np.float32), np.ascontiguousarray(E.T, dtype=np.float32))
+        E32, ET32 = E.astype(np.float32), np.ascontiguousarray(E.T, dtype=np.float32)
+        ops = (col, dval, E32, ET32, *packed_operands({}, E32, ET32))
     else:
         ops = (np.ascontiguousarray(H),)
     name = {"double": "l96_barrier_window", "mixed": "l96_barrier_window_mixed"}.get(
