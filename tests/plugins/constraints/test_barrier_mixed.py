@@ -17,7 +17,9 @@ from cpfw_plugins.models._lorenz96_numba import (
 )
 from cpfw_plugins.models.lorenz96 import (
     MIXED_MIN_SIZE,
+    PACKED_SGEMM,
     l96_drift,
+    packed_operands,
     resolve_precision,
     split_dominant,
 )
@@ -52,6 +54,15 @@ def test_split_and_auto_choice(setup):
     assert resolve_precision("auto", model.H) == "double"  # 24 x 40: too small
     big = cpfw.make_model("lorenz96", d_x=400, n_obs=1, spinup=0, x0=np.zeros(400), rng=0).H
     assert big.size >= MIXED_MIN_SIZE and resolve_precision("auto", big) == "mixed"
+    # the measured crossover (docs/performance.md#speed): a tie at d_x = 80, mixed from d_x = 100
+    at = {
+        d: cpfw.make_model("lorenz96", d_x=d, n_obs=1, spinup=0, x0=np.zeros(d), rng=0).H
+        for d in (80, 100)
+    }
+    assert (
+        resolve_precision("auto", at[80]) == "double"
+        and resolve_precision("auto", at[100]) == "mixed"
+    )
     assert resolve_precision("double", model.H) == "double"
     dense = np.random.default_rng(0).normal(size=model.H.shape)  # no dominant entry per row
     assert not split_dominant(dense)[3] and resolve_precision("auto", dense) == "double"
@@ -159,13 +170,17 @@ def test_noise_on_mixed_same_law_as_double(setup):
     np.testing.assert_array_equal(b.x, c.x)
 
 
+@pytest.mark.parametrize("packed", [True, False])
 @pytest.mark.parametrize("guided", [False, True])
-def test_mixed_window_step_matches_row_major_reference(setup, guided):
+def test_mixed_window_step_matches_row_major_reference(setup, guided, packed):
     """One step of the particle-minor mixed kernel against the row-wise numpy step with double
     products, within the float32 bound of the drift (times h), for particles on both sides of
     the switch: particle 0 sits deep inside it (zeta ~ 1e-40, its R below R_FLUSH, so its
     float32 copy is dropped: that share of E^T R, at most R_FLUSH d_o max|E|, joins the bound).
-    The draws are those of the particle's stream, in order m; guided adds the Girsanov term."""
+    The draws are those of the particle's stream, in order m; guided adds the Girsanov term.
+    ``packed``: the products by the packed micro-kernel (E packed once), else by BLAS."""
+    if packed and not PACKED_SGEMM:
+        pytest.skip("the packed micro-kernel needs AVX-512 (BLAS runs instead)")
     model, _, _, x, window = setup
     n, d = x.shape
     H = model.H
@@ -183,9 +198,11 @@ def test_mixed_window_step_matches_row_major_reference(setup, guided):
     fill_normals(states.copy(), Z)
     got = x.copy()
     logw = np.zeros(n if guided else 0)
+    Ep, ETp = packed_operands({}, E32, ET32, packed=packed)
+    assert Ep.shape[0] == (3 if packed else 0)  # 24 rows of E in blocks of 8, or BLAS
     l96_barrier_window_mixed(
-        got, 1, h, model.F, sigma, col, dval, E32, ET32, w, c, c, coef, k, p, states, True, 1,
-        logw,
+        got, 1, h, model.F, sigma, col, dval, E32, ET32, Ep, ETp, w, c, c, coef, k, p, states,
+        True, 1, logw,
     )  # fmt: skip
     zeta = expit(k * (0.5 * J - p))
     assert zeta[0] < 1e-39 and zeta.max() > 0.5  # both sides of the switch
