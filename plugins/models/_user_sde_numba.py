@@ -175,17 +175,21 @@ def user_barrier_kernels(drift: Callable) -> tuple[Callable, Callable]:
     diagonal diffusion ``s`` (d_x,) and ``coef = mu s^2`` (d_x,)::
 
         double(x, n_steps, t0, h, s, H, w, c0, c1, coef, vcoef, k, p, states, noise, n_tiles, logw)
-        mixed(x, n_steps, t0, h, s, col, dval, E32, ET32, w, c0, c1, coef, vcoef, k, p, states,
-              noise, n_tiles, logw)
+        mixed(x, n_steps, t0, h, s, col, dval, E32, ET32, Ep, ETp, w, c0, c1, coef, vcoef, k, p,
+              states, noise, n_tiles, logw)
 
-    Step j (left end t0 + j h) uses c = c0 + (j / n_steps) (c1 - c0); particle i draws from
-    ``states[i]`` in the order step, component (the generic kernel's order); with ``logw`` of N
-    entries the Girsanov log-weight of v = u / s (``vcoef = mu s``) is subtracted from it.
+    ``Ep``, ``ETp``: E and E^T packed for the built-in's micro-kernel products
+    (``lorenz96.packed_operands``), or both empty ((0, 0, MR)) for BLAS products, as in the
+    built-in's mixed kernel. Step j (left end t0 + j h) uses c = c0 + (j / n_steps) (c1 - c0);
+    particle i draws from ``states[i]`` in the order step, component (the generic kernel's
+    order); with ``logw`` of N entries the Girsanov log-weight of v = u / s (``vcoef = mu s``)
+    is subtracted from it.
     """
     got = _BARRIER_KERNELS.get(drift)
     if got is not None:
         return got
     from ._lorenz96_numba import R_FLUSH, _barrier_force, _centre, _draws_minor, _expit
+    from ._sgemm_packed import MR, gemm_packed
 
     @njit
     def step_row(i, x, a, u, states, h, s, coef, vcoef, noise, logw):
@@ -249,8 +253,8 @@ def user_barrier_kernels(drift: Callable) -> tuple[Callable, Callable]:
 
     @njit
     def mixed_tile(
-        x, states, n_steps, t0, h, s, col, dval, E32, ET32, w, c0, c1, coef, vcoef, k, p, noise,
-        logw,
+        x, states, n_steps, t0, h, s, col, dval, E32, ET32, Ep, ETp, w, c0, c1, coef, vcoef, k,
+        p, noise, logw,
     ):  # fmt: skip
         """One row block's window, the states held particle-minor (d, n) as in the built-in's
         mixed kernel (its docstring): the products E X^T and E^T R^T, the draws
@@ -263,16 +267,17 @@ def user_barrier_kernels(drift: Callable) -> tuple[Callable, Callable]:
         round, which converted E^T R in a pass of its own and read the drift row-major)."""
         n, d = x.shape
         d_o = col.size
+        packed = Ep.shape[0] > 0  # the built-in's packed products, QT and UT in whole blocks
         XT = np.empty((d, n))
         X32 = np.empty((d, n), dtype=np.float32)
         for i in range(n):
             for m in range(d):
                 XT[m, i] = x[i, m]
                 X32[m, i] = x[i, m]
-        QT = np.empty((d_o, n), dtype=np.float32)
+        QT = np.empty((-(-d_o // MR) * MR if packed else d_o, n), dtype=np.float32)
         RT = np.empty((d_o, n))
         R32 = np.empty((d_o, n), dtype=np.float32)
-        UT = np.empty((d, n), dtype=np.float32)
+        UT = np.empty((-(-d // MR) * MR if packed else d, n), dtype=np.float32)
         AT = np.empty((d, n))
         ZT = np.empty((d, n))
         xr = np.empty((n, d))  # the states row-major, as the drift takes them
@@ -286,7 +291,10 @@ def user_barrier_kernels(drift: Callable) -> tuple[Callable, Callable]:
         girsanov = logw.size > 0
         for j in range(n_steps):
             _centre(c, c0, c1, j / n_steps)
-            np.dot(E32, X32, QT)
+            if packed:
+                gemm_packed(Ep, X32, QT)
+            else:
+                np.dot(E32, X32, QT)
             J[:] = 0.0
             for o in range(d_o):  # r = c - D x - E x, J = sum_o w_o r_o^2 in order o
                 co, dv, wo = c[o], dval[o], w[o]
@@ -304,7 +312,10 @@ def user_barrier_kernels(drift: Callable) -> tuple[Callable, Callable]:
                     v = zeta[i] * ro[i]
                     ro[i] = v
                     r32[i] = v if abs(v) >= R_FLUSH else 0.0
-            np.dot(ET32, R32, UT)
+            if packed:
+                gemm_packed(ETp, R32, UT)
+            else:
+                np.dot(ET32, R32, UT)
             _rows_from_minor(XT, xr)  # the drift on the block's rows, its output particle-minor
             _minor_from_rows(drift(xr, t0 + j * h), AT)
             if noise:
@@ -344,8 +355,8 @@ def user_barrier_kernels(drift: Callable) -> tuple[Callable, Callable]:
 
     @njit(parallel=True)
     def mixed(
-        x, n_steps, t0, h, s, col, dval, E32, ET32, w, c0, c1, coef, vcoef, k, p, states, noise,
-        n_tiles, logw,
+        x, n_steps, t0, h, s, col, dval, E32, ET32, Ep, ETp, w, c0, c1, coef, vcoef, k, p, states,
+        noise, n_tiles, logw,
     ):  # fmt: skip
         n = x.shape[0]
         for b in prange(n_tiles):
@@ -355,8 +366,8 @@ def user_barrier_kernels(drift: Callable) -> tuple[Callable, Callable]:
             st = np.ascontiguousarray(states[lo:hi])
             lw = np.ascontiguousarray(logw[lo:hi]) if logw.size else logw
             mixed_tile(
-                xt, st, n_steps, t0, h, s, col, dval, E32, ET32, w, c0, c1, coef, vcoef, k, p,
-                noise, lw,
+                xt, st, n_steps, t0, h, s, col, dval, E32, ET32, Ep, ETp, w, c0, c1, coef, vcoef,
+                k, p, noise, lw,
             )  # fmt: skip
             x[lo:hi] = xt
             states[lo:hi] = st

@@ -477,7 +477,7 @@ class UserEulerMaruyama:
 
         from ._lorenz96_numba import barrier_tiles
         from ._user_sde_numba import user_barrier_kernels
-        from .lorenz96 import PRECISIONS, barrier_operator
+        from .lorenz96 import PRECISIONS, barrier_operator, packed_operands
 
         if precision not in PRECISIONS:
             raise ParameterError("precision", f"must be one of {PRECISIONS}, got {precision!r}")
@@ -488,6 +488,10 @@ class UserEulerMaruyama:
         kind, ops = barrier_operator(self._operators, H, precision)
         if kind == "csr":
             kind, ops = "double", (np.ascontiguousarray(H, dtype=np.float64),)
+        if (
+            kind == "mixed"
+        ):  # + E and E^T packed once, as the built-in's (docs/performance.md#speed)
+            ops = (*ops, *packed_operands(self._operators, ops[2], ops[3]))
         n = out.shape[0]
         noisy = bool(noise)
         if guided and not (noisy and np.any(self._s > 0)):

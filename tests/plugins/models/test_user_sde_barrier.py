@@ -124,3 +124,21 @@ def test_the_mixed_kernel_with_two_dominant_entries_in_one_column(setup):
     np.testing.assert_allclose(m, a, rtol=0, atol=1e-5)
     np.testing.assert_allclose(lm, la, rtol=1e-6, atol=1e-6)
     assert np.abs(m - a).max() > 0 and np.abs(la).max() > 1.0
+
+
+def test_the_mixed_kernel_with_blas_products_where_the_packed_ones_are_missing(setup, monkeypatch):
+    """Without the packed micro-kernel (a CPU without AVX-512: E and E^T packed as empty arrays)
+    the user mixed kernel multiplies by BLAS: the generic path to the float32 bound still."""
+    from cpfw_plugins.models import lorenz96
+
+    ref, user, fused, generic, x, w, kw, u = setup
+    rng = np.random.default_rng
+    b = generic.propagate(x, w.t0, w.t1, rng(0), extra_drift=u)
+    packed = fused.propagate_barrier(x, w.t0, w.t1, rng(0), precision="mixed", **kw)
+    real = lorenz96.packed_operands
+    monkeypatch.setattr(
+        lorenz96, "packed_operands", lambda cache, E32, ET32: real(cache, E32, ET32, packed=False)
+    )
+    blas = fused.propagate_barrier(x, w.t0, w.t1, rng(0), precision="mixed", **kw)
+    np.testing.assert_allclose(blas, b, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(packed, b, rtol=0, atol=1e-5)
