@@ -7,10 +7,10 @@ Models of the same Lorenz-96 (docs/performance.md#user-drift): the built-in ``lo
 Euler-Maruyama window since issue 23), the same with the drift written through a halo-padded row
 buffer as the built-in writes it, and ``user_sde`` with the first function run by the generic
 numpy kernel (``kernel="euler_maruyama"`` with ``fused=False``: the per-step Python loop, what a
-user drift cost before). Each runs the bootstrap PF (threads=1) in alternating rounds; printed are
-the median wall and the median and least CPU (``time.process_time``) ms per cycle over the rounds,
-the ratios to the built-in, and the load average (the machine's other work raises CPU time too
-when it shares a core).
+user drift cost before). Each runs the bootstrap PF (threads=1), the cases taking turns cycle by
+cycle within a round (a new seed each round); printed are the median wall and the median and
+least CPU (``time.process_time``) ms per cycle over all cycles, the ratios to the built-in, and the
+load average (the machine's other work raises CPU time too when it shares a core).
 Then the same for the barrier CPF: the built-in's fused barrier kernel, user_sde's (the user drift
 fused into the barrier kernel with the built-in's products, dense H), and user_sde with the
 generic barrier drift. Target (issue 23): the fused user drift within 1.2x of the built-in, for
@@ -34,7 +34,7 @@ import numpy as np  # noqa: E402
 import cpfw  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
-from benchutil import cpu_name, cycle_times, load_average  # noqa: E402
+from benchutil import cpu_name, load_average  # noqa: E402
 
 
 @numba.njit
@@ -62,24 +62,36 @@ def l96_halo_drift(x, t):
     return out
 
 
-def filter_cycle(
-    model, kernel, y, N: int, cycles: int, seed: int, constraint=None
-) -> tuple[float, float]:
-    """Median wall and CPU seconds per bootstrap (or, with ``constraint``, CPF) cycle (after one
-    warm-up cycle)."""
-    extra = {"constraint": constraint} if constraint is not None else {}
-    f = cpfw.make_filter("bootstrap", model, N=N, rng=seed, threads=1, kernel=kernel, **extra)
-    return cycle_times(f, y, cycles)
+def interleaved_cycles(
+    cases: dict[str, tuple], y, N: int, cycles: int, seed: int, constraint: bool = False
+) -> dict[str, list[tuple[float, float]]]:
+    """Wall and CPU seconds of each bootstrap (or CPF) cycle of every case, the cases taking
+    turns cycle by cycle (one warm-up cycle each first), so that other work on a shared machine
+    falls on all of them alike. ``cases``: name -> (model, kernel or constraint)."""
+    filters = {}
+    for name, (model, extra) in cases.items():
+        kw = {"constraint": extra} if constraint else {"kernel": extra}
+        f = cpfw.make_filter("bootstrap", model, N=N, rng=seed, threads=1, **kw)
+        f.predict(y[0])  # the JIT warm-up
+        f.update(y[0])
+        filters[name] = f
+    got: dict[str, list] = {name: [] for name in cases}
+    for n in range(1, cycles + 1):
+        for name, f in filters.items():
+            w, c = time.perf_counter(), time.process_time()
+            f.predict(y[n])
+            f.update(y[n])
+            got[name].append((time.perf_counter() - w, time.process_time() - c))
+    return got
 
 
 def report(title: str, got: dict[str, list], args) -> dict[str, float]:
-    """Print each case's median wall and its median and least CPU ms per cycle over the rounds
-    (each round's figure the median of its cycles), with the CPU ratios to the first case; the
-    least is the figure least raised by other work on a shared machine. Returns the median
-    ratios."""
+    """Print each case's median wall and its median and least CPU ms per cycle over every cycle
+    of every round, with the CPU ratios to the first case; the least is the figure least raised
+    by other work on a shared machine. Returns the median ratios."""
     print(
         f"{title}, Lorenz-96 d_x = {args.d_x}, N = {args.N}, one thread, {cpu_name()}; "
-        f"ms per cycle over {args.rounds} rounds x {args.cycles} cycles (load average "
+        f"ms per cycle, {args.rounds} rounds x {args.cycles} cycles taking turns (load average "
         f"{load_average()})"
     )
     print(
@@ -126,8 +138,8 @@ def main(argv: list[str] | None = None) -> dict:
     cases["user_sde, generic kernel"] = (user, generic)
     got: dict[str, list] = {name: [] for name in cases}
     for r in range(args.rounds):
-        for name, (model, kernel) in cases.items():
-            got[name].append(filter_cycle(model, kernel, y, args.N, args.cycles, seed=2 + r))
+        for name, rows in interleaved_cycles(cases, y, args.N, args.cycles, 2 + r).items():
+            got[name] += rows
     out: dict = report("bootstrap PF", got, args)
     print("target: the fused user drift within 1.2x of the built-in (CPU)")
     drift_alone(ref, args)
@@ -179,8 +191,8 @@ def cpf(ref, user, halo, y, args) -> dict[str, float]:
     }
     got: dict[str, list] = {name: [] for name in cases}
     for r in range(args.rounds):
-        for name, (model, bar) in cases.items():
-            got[name].append(filter_cycle(model, None, y, args.N, args.cycles, 2 + r, bar))
+        for name, rows in interleaved_cycles(cases, y, args.N, args.cycles, 2 + r, True).items():
+            got[name] += rows
     out = report("barrier CPF", got, args)
     print("target: the fused user CPF within 1.2x of the built-in (CPU)")
     return out
