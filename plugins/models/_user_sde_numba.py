@@ -102,7 +102,7 @@ def is_numba_function(fn: object) -> bool:
     return bool(is_jitted(fn))
 
 
-def user_em_kernel(drift: Callable) -> Callable:
+def user_em_kernel(drift: Callable, serial: bool = False) -> Callable:
     """The fused window ``em(x, n_steps, t0, h, s, states, noise, n_tiles)`` for the jitted ``drift``.
 
     ``x`` (N, d_x) advanced in place over ``n_steps`` steps of ``h`` from ``t0``; ``s`` (d_x,) the
@@ -112,10 +112,13 @@ def user_em_kernel(drift: Callable) -> Callable:
     drift once per step on those rows, so that their states and drift stay in the core's cache
     as the built-in kernels' do. The drift acts row by row
     (the ``user_sde`` contract: vectorised over states), so the grouping changes no number.
+    ``serial=True`` gives its serial twin (the same blocks in a plain loop, the same bits), for
+    windows on one thread: it never starts numba's threading layer
+    (``cpfw.threads.serial_region``).
     """
     got = _KERNELS.get(drift)
     if got is not None:
-        return got
+        return got[int(serial)]
 
     @njit
     def em_tile(x, n_steps, t0, h, s, states, noise):
@@ -146,27 +149,37 @@ def user_em_kernel(drift: Callable) -> Callable:
             for i in range(m):
                 x[r0 + i] = rows[i]
 
+    @njit
+    def em_block(b, x, n_steps, t0, h, s, states, noise, n_tiles):
+        n = x.shape[0]
+        lo = b * n // n_tiles
+        hi = (b + 1) * n // n_tiles
+        xt = np.ascontiguousarray(x[lo:hi])
+        st = np.ascontiguousarray(states[lo:hi])
+        em_tile(xt, n_steps, t0, h, s, st, noise)
+        x[lo:hi] = xt
+        states[lo:hi] = st
+
     @njit(parallel=True)
     def em(x, n_steps, t0, h, s, states, noise, n_tiles):
-        n = x.shape[0]
         for b in prange(n_tiles):
-            lo = b * n // n_tiles
-            hi = (b + 1) * n // n_tiles
-            xt = np.ascontiguousarray(x[lo:hi])
-            st = np.ascontiguousarray(states[lo:hi])
-            em_tile(xt, n_steps, t0, h, s, st, noise)
-            x[lo:hi] = xt
-            states[lo:hi] = st
+            em_block(b, x, n_steps, t0, h, s, states, noise, n_tiles)
 
-    _KERNELS[drift] = em
-    return em
+    @njit
+    def em_serial(x, n_steps, t0, h, s, states, noise, n_tiles):
+        for b in range(n_tiles):
+            em_block(b, x, n_steps, t0, h, s, states, noise, n_tiles)
+
+    _KERNELS[drift] = (em, em_serial)
+    return _KERNELS[drift][int(serial)]
 
 
 _BARRIER_KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def user_barrier_kernels(drift: Callable) -> tuple[Callable, Callable]:
-    """The fused barrier windows ``(double, mixed)`` for the jitted ``drift`` (docs/performance.md#user-drift).
+def user_barrier_kernels(drift: Callable, serial: bool = False) -> tuple[Callable, Callable]:
+    """The fused barrier windows ``(double, mixed)`` for the jitted ``drift`` (docs/performance.md#user-drift),
+    or with ``serial=True`` their serial twins (the same tiles in a plain loop, the same bits).
 
     Euler-Maruyama with the moving-centre barrier drift u = coef zeta(x) H^T W (c(t) - H x), the
     products with H over each row block as in Lorenz-96's kernels (``double``: two float64
@@ -187,7 +200,7 @@ def user_barrier_kernels(drift: Callable) -> tuple[Callable, Callable]:
     """
     got = _BARRIER_KERNELS.get(drift)
     if got is not None:
-        return got
+        return got[int(serial)]
     from ._lorenz96_numba import R_FLUSH, _barrier_force, _centre, _draws_minor, _expit
     from ._sgemm_packed import MR, gemm_packed
 
@@ -235,21 +248,41 @@ def user_barrier_kernels(drift: Callable) -> tuple[Callable, Callable]:
             for i in range(n):
                 step_row(i, x, a[i], U[i], states, h, s, coef, vcoef, noise, lw)
 
+    @njit
+    def double_block(
+        b, x, n_steps, t0, h, s, H, HT, w, c0, c1, coef, vcoef, k, p, states, noise, n_tiles, logw
+    ):
+        n = x.shape[0]
+        lo = b * n // n_tiles
+        hi = (b + 1) * n // n_tiles
+        xt = np.ascontiguousarray(x[lo:hi])
+        st = np.ascontiguousarray(states[lo:hi])
+        lw = np.ascontiguousarray(logw[lo:hi]) if logw.size else logw
+        double_tile(xt, st, n_steps, t0, h, s, H, HT, w, c0, c1, coef, vcoef, k, p, noise, lw)
+        x[lo:hi] = xt
+        states[lo:hi] = st
+        if logw.size:
+            logw[lo:hi] = lw
+
     @njit(parallel=True)
     def double(x, n_steps, t0, h, s, H, w, c0, c1, coef, vcoef, k, p, states, noise, n_tiles, logw):
-        n = x.shape[0]
         HT = np.ascontiguousarray(H.T)
         for b in prange(n_tiles):
-            lo = b * n // n_tiles
-            hi = (b + 1) * n // n_tiles
-            xt = np.ascontiguousarray(x[lo:hi])
-            st = np.ascontiguousarray(states[lo:hi])
-            lw = np.ascontiguousarray(logw[lo:hi]) if logw.size else logw
-            double_tile(xt, st, n_steps, t0, h, s, H, HT, w, c0, c1, coef, vcoef, k, p, noise, lw)
-            x[lo:hi] = xt
-            states[lo:hi] = st
-            if logw.size:
-                logw[lo:hi] = lw
+            double_block(
+                b, x, n_steps, t0, h, s, H, HT, w, c0, c1, coef, vcoef, k, p, states, noise,
+                n_tiles, logw,
+            )  # fmt: skip
+
+    @njit
+    def double_serial(
+        x, n_steps, t0, h, s, H, w, c0, c1, coef, vcoef, k, p, states, noise, n_tiles, logw
+    ):
+        HT = np.ascontiguousarray(H.T)
+        for b in range(n_tiles):
+            double_block(
+                b, x, n_steps, t0, h, s, H, HT, w, c0, c1, coef, vcoef, k, p, states, noise,
+                n_tiles, logw,
+            )  # fmt: skip
 
     @njit
     def mixed_tile(
@@ -353,26 +386,47 @@ def user_barrier_kernels(drift: Callable) -> tuple[Callable, Callable]:
             for m in range(d):
                 x[i, m] = XT[m, i]
 
+    @njit
+    def mixed_block(
+        b, x, n_steps, t0, h, s, col, dval, E32, ET32, Ep, ETp, w, c0, c1, coef, vcoef, k, p,
+        states, noise, n_tiles, logw,
+    ):  # fmt: skip
+        n = x.shape[0]
+        lo = b * n // n_tiles
+        hi = (b + 1) * n // n_tiles
+        xt = np.ascontiguousarray(x[lo:hi])
+        st = np.ascontiguousarray(states[lo:hi])
+        lw = np.ascontiguousarray(logw[lo:hi]) if logw.size else logw
+        mixed_tile(
+            xt, st, n_steps, t0, h, s, col, dval, E32, ET32, Ep, ETp, w, c0, c1, coef, vcoef, k,
+            p, noise, lw,
+        )  # fmt: skip
+        x[lo:hi] = xt
+        states[lo:hi] = st
+        if logw.size:
+            logw[lo:hi] = lw
+
     @njit(parallel=True)
     def mixed(
         x, n_steps, t0, h, s, col, dval, E32, ET32, Ep, ETp, w, c0, c1, coef, vcoef, k, p, states,
         noise, n_tiles, logw,
     ):  # fmt: skip
-        n = x.shape[0]
         for b in prange(n_tiles):
-            lo = b * n // n_tiles
-            hi = (b + 1) * n // n_tiles
-            xt = np.ascontiguousarray(x[lo:hi])
-            st = np.ascontiguousarray(states[lo:hi])
-            lw = np.ascontiguousarray(logw[lo:hi]) if logw.size else logw
-            mixed_tile(
-                xt, st, n_steps, t0, h, s, col, dval, E32, ET32, Ep, ETp, w, c0, c1, coef, vcoef,
-                k, p, noise, lw,
+            mixed_block(
+                b, x, n_steps, t0, h, s, col, dval, E32, ET32, Ep, ETp, w, c0, c1, coef, vcoef,
+                k, p, states, noise, n_tiles, logw,
             )  # fmt: skip
-            x[lo:hi] = xt
-            states[lo:hi] = st
-            if logw.size:
-                logw[lo:hi] = lw
 
-    _BARRIER_KERNELS[drift] = (double, mixed)
-    return double, mixed
+    @njit
+    def mixed_serial(
+        x, n_steps, t0, h, s, col, dval, E32, ET32, Ep, ETp, w, c0, c1, coef, vcoef, k, p, states,
+        noise, n_tiles, logw,
+    ):  # fmt: skip
+        for b in range(n_tiles):
+            mixed_block(
+                b, x, n_steps, t0, h, s, col, dval, E32, ET32, Ep, ETp, w, c0, c1, coef, vcoef,
+                k, p, states, noise, n_tiles, logw,
+            )  # fmt: skip
+
+    _BARRIER_KERNELS[drift] = ((double, mixed), (double_serial, mixed_serial))
+    return _BARRIER_KERNELS[drift][int(serial)]

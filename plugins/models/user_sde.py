@@ -43,6 +43,7 @@ In a TOML spec every callable parameter (``drift``, a callable ``diffusion``, ``
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from typing import Any
 
@@ -409,6 +410,7 @@ class UserEulerMaruyama:
 
         self.model = model
         self._em = user_em_kernel(model._drift)
+        self._em_serial = user_em_kernel(model._drift, serial=True)
         self._s = np.ascontiguousarray(np.broadcast_to(model._sigma, (model.d_x,)), dtype=float)
         self._operators: dict = {}  # prepared forms of H by (H, precision)
 
@@ -424,7 +426,7 @@ class UserEulerMaruyama:
     ) -> np.ndarray:
         from cpfw.kernels import start_window
         from cpfw.streams import particle_streams
-        from cpfw.threads import region_threads
+        from cpfw.threads import region_threads, serial_region
 
         m = self.model
         if extra_drift is not None:
@@ -435,8 +437,12 @@ class UserEulerMaruyama:
         n = out.shape[0]
         # the generic kernel seeds the streams even where s = 0; so does this one
         states = particle_streams(rng, n) if noise else np.zeros((n, 4), dtype=np.uint64)
-        with region_threads(out.size * J) as n_threads:  # one row block per thread
-            self._em(out, J, t0, h, self._s, states, bool(noise), min(n_threads, n))
+        work = out.size * J
+        if serial_region(work):  # one thread: the serial twin (the same bits)
+            self._em_serial(out, J, t0, h, self._s, states, bool(noise), 1)
+        else:
+            with region_threads(work) as n_threads:  # one row block per thread
+                self._em(out, J, t0, h, self._s, states, bool(noise), min(n_threads, n))
         return out
 
     def propagate_barrier(
@@ -473,7 +479,7 @@ class UserEulerMaruyama:
         from cpfw.errors import ParameterError
         from cpfw.kernels import start_window
         from cpfw.streams import particle_streams
-        from cpfw.threads import region_threads
+        from cpfw.threads import region_threads, serial_region
 
         from ._lorenz96_numba import barrier_tiles
         from ._user_sde_numba import user_barrier_kernels
@@ -510,9 +516,11 @@ class UserEulerMaruyama:
             noisy,
         )
         logw = np.zeros(n if guided else 0)
-        double, mixed = user_barrier_kernels(m._drift)
         tiles = barrier_tiles(n)  # fixed tiles: the same numbers for any thread count
-        with region_threads(out.size * J if tiles > 1 else 0):
+        work = out.size * J if tiles > 1 else 0
+        serial = serial_region(work)  # one thread: the serial twins (the same bits)
+        double, mixed = user_barrier_kernels(m._drift, serial=serial)
+        with contextlib.nullcontext() if serial else region_threads(work):
             (mixed if kind == "mixed" else double)(out, J, t0, h, s, *ops, *tail, tiles, logw)
         return (out, logw) if guided else out
 

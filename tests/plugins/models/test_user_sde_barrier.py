@@ -142,3 +142,32 @@ def test_the_mixed_kernel_with_blas_products_where_the_packed_ones_are_missing(s
     blas = fused.propagate_barrier(x, w.t0, w.t1, rng(0), precision="mixed", **kw)
     np.testing.assert_allclose(blas, b, rtol=0, atol=1e-5)
     np.testing.assert_allclose(packed, b, rtol=0, atol=1e-5)
+
+
+def test_the_serial_twins_give_the_parallel_kernels_bits(setup):
+    """On one thread the fused user kernels run their serial twins (no threading layer): the
+    same bits as the parallel kernels on two threads, Girsanov weights included."""
+    ref, user, fused, generic, x, w, kw, u = setup
+    xs = np.repeat(x, 2, axis=0)  # 300 particles: several tiles
+    for precision in ("double", "mixed"):
+        runs = []
+        for threads in (1, 2):
+            with thread_limit(threads):
+                runs.append(
+                    fused.propagate_barrier(
+                        xs,
+                        w.t0,
+                        w.t1,
+                        np.random.default_rng(7),
+                        precision=precision,
+                        guided=True,
+                        **kw,
+                    )  # fmt: skip
+                )
+        np.testing.assert_array_equal(runs[0][0], runs[1][0])
+        np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    with thread_limit(1):
+        one = fused.propagate(xs, w.t0, w.t1, np.random.default_rng(8))
+    with thread_limit(2):
+        two = fused.propagate(xs, w.t0, w.t1, np.random.default_rng(8))
+    np.testing.assert_array_equal(one, two)
