@@ -1,4 +1,4 @@
-"""A float32 matrix product with the fixed factor packed once (docs/performance.md#speed).
+"""A float32 matrix product with the fixed factor packed once (docs/performance.md#packed-products).
 
 The mixed barrier kernels multiply a fixed matrix A (the E part of H = D + E, or its transpose)
 by a varying block B (the particles' states or residuals, particle-minor) twice per Euler step.

@@ -515,7 +515,7 @@ class Lorenz96EulerMaruyama:
         kind, ops = self._barrier_operator(H, precision)
         if guided and kind == "csr":
             kind, ops = "double", (np.ascontiguousarray(H, dtype=np.float64),)
-        if kind == "mixed":  # + E and E^T packed once (docs/performance.md#speed)
+        if kind == "mixed":  # + E and E^T packed once (docs/performance.md#packed-products)
             ops = (*ops, *packed_operands(self._operators, ops[2], ops[3]))
         tail = (
             np.ascontiguousarray(w, dtype=np.float64),
