@@ -76,20 +76,25 @@ def _micro_kernel(nv: int, masked: bool, accumulate: bool):
 
         def codegen(context, builder, signature, args):
             ap_, b_, c_, k_, ldb_, ldc_, mask_ = args
-            ptr = ir.PointerType()
+            # typed-pointer style (float*, <16 x float>*), which llvmlite prints as ``ptr``
+            # where LLVM has only opaque pointers: the same IR for old and new numba
+            fptr, vptr = _F32.as_pointer(), _VEC.as_pointer()
+            suffix = "p0" if str(vptr) == "ptr" else "p0v16f32"
             mod = builder.module
             fma = cgutils.get_or_insert_function(
                 mod, ir.FunctionType(_VEC, [_VEC, _VEC, _VEC]), "llvm.fma.v16f32"
             )
             mload = cgutils.get_or_insert_function(
-                mod, ir.FunctionType(_VEC, [ptr, _I32, _MASK, _VEC]), "llvm.masked.load.v16f32.p0"
+                mod,
+                ir.FunctionType(_VEC, [vptr, _I32, _MASK, _VEC]),
+                f"llvm.masked.load.v16f32.{suffix}",
             )
             mstore = cgutils.get_or_insert_function(
                 mod,
-                ir.FunctionType(ir.VoidType(), [_VEC, ptr, _I32, _MASK]),
-                "llvm.masked.store.v16f32.p0",
+                ir.FunctionType(ir.VoidType(), [_VEC, vptr, _I32, _MASK]),
+                f"llvm.masked.store.v16f32.{suffix}",
             )
-            apf, bf, cf = (builder.inttoptr(v, ptr) for v in (ap_, b_, c_))
+            apf, bf, cf = (builder.inttoptr(v, fptr) for v in (ap_, b_, c_))
             lanes = builder.bitcast(builder.trunc(mask_, ir.IntType(16)), _MASK)
             zero = ir.Constant(_VEC, [0.0] * 16)
             align = ir.Constant(_I32, 4)
@@ -98,12 +103,12 @@ def _micro_kernel(nv: int, masked: bool, accumulate: bool):
                 off = builder.add(
                     builder.mul(ir.Constant(_I64, r), ldc_), ir.Constant(_I64, 16 * v)
                 )
-                return builder.gep(cf, [off], source_etype=_F32)
+                return builder.bitcast(builder.gep(cf, [off]), vptr)
 
             def load(p, last):
                 if masked and last:
                     return builder.call(mload, [p, align, lanes, zero])
-                return builder.load(p, typ=_VEC, align=4)
+                return builder.load(p, align=4)
 
             init = [
                 [load(c_ptr(r, v), v == nv - 1) if accumulate else zero for v in range(nv)]
@@ -123,8 +128,8 @@ def _micro_kernel(nv: int, masked: bool, accumulate: bool):
             brow = builder.mul(kk, ldb_)
             bv = [
                 load(
-                    builder.gep(
-                        bf, [builder.add(brow, ir.Constant(_I64, 16 * v))], source_etype=_F32
+                    builder.bitcast(
+                        builder.gep(bf, [builder.add(brow, ir.Constant(_I64, 16 * v))]), vptr
                     ),
                     v == nv - 1,
                 )
@@ -134,9 +139,9 @@ def _micro_kernel(nv: int, masked: bool, accumulate: bool):
             splat = ir.Constant(ir.VectorType(_I32, 16), [0] * 16)
             new = []
             for r in range(MR):
-                pa = builder.gep(apf, [builder.add(arow, ir.Constant(_I64, r))], source_etype=_F32)
+                pa = builder.gep(apf, [builder.add(arow, ir.Constant(_I64, r))])
                 a = builder.insert_element(
-                    ir.Constant(_VEC, ir.Undefined), builder.load(pa, typ=_F32, align=4),
+                    ir.Constant(_VEC, ir.Undefined), builder.load(pa, align=4),
                     ir.Constant(_I32, 0),
                 )  # fmt: skip
                 a = builder.shuffle_vector(a, ir.Constant(_VEC, ir.Undefined), splat)
