@@ -173,8 +173,22 @@ class Registry:
             ) from None
 
 
+_ACCEPTED: dict[Any, tuple[str, ...] | None] = {}
+
+
 def accepted_parameters(factory: Any) -> list[str] | None:
-    """The keyword parameters a plugin factory accepts (None: any, it takes ``**kwargs``)."""
+    """The keyword parameters a plugin factory accepts (None: any, it takes ``**kwargs``);
+    read once per factory for the process (several builds a harness cell, issue 23)."""
+    try:
+        got = _ACCEPTED[factory]
+    except KeyError:
+        got = _ACCEPTED[factory] = _accepted(factory)
+    except TypeError:  # unhashable
+        got = _accepted(factory)
+    return None if got is None else list(got)
+
+
+def _accepted(factory: Any) -> tuple[str, ...] | None:
     from .references import cached_signature
 
     sig = cached_signature(factory)
@@ -183,11 +197,11 @@ def accepted_parameters(factory: Any) -> list[str] | None:
     ps = sig.parameters.values()
     if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in ps):
         return None
-    return [
+    return tuple(
         p.name
         for p in ps
         if p.kind in (inspect.Parameter.KEYWORD_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
-    ]
+    )
 
 
 def _check_params(plugin: RegisteredPlugin, params: dict[str, Any]) -> None:

@@ -46,6 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 import xarray as xr
 
+from ._scores_numba import score_step
 from .errors import ParameterError
 
 __all__ = [
@@ -211,6 +212,11 @@ class ScoreCollector:
         self.rng = rng
         self.levels = tuple(float(a) for a in levels)
         self.bins = int(bins)
+        lv = np.asarray(self.levels, dtype=float)
+        if not np.all((lv > 0.0) & (lv < 1.0)):
+            raise ParameterError("levels", f"must lie in (0, 1), got {list(levels)!r}")
+        # the interval ends' CDF levels as covered_levels compares them: (1 -+ a) / 2 - 1e-12
+        self._ends = np.concatenate([0.5 * (1.0 - lv), 0.5 * (1.0 + lv)]) - 1e-12
         M = self.truth.shape[0]
         self.crps_time = np.full(M, np.nan)
         self.hits = np.zeros((len(self.levels), M), dtype=np.int64)
@@ -241,14 +247,23 @@ class ScoreCollector:
         x, w = sample
         y = self.truth[n]
         u = self.rng.random(y.shape[0])
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(w)) and w.sum() > 0):
+        x = np.asarray(x, dtype=float)
+        w = np.ascontiguousarray(w, dtype=float)
+        if x.ndim == 1:
+            x = x[:, None]
+        if x.ndim != 2 or w.shape != (x.shape[0],):
+            raise ParameterError("w", f"expected x (N, d) and w (N,), got {x.shape} and {w.shape}")
+        # crps, covered_levels, pit and rank_histogram of WeightedSample(x, w) in one compiled
+        # pass, the same operations in the same order (cpfw._scores_numba); numpy's sort order
+        xt = np.ascontiguousarray(x.T)
+        hits = np.zeros(len(self.levels), dtype=np.int64)
+        scored, value = score_step(
+            xt, np.argsort(xt, axis=1), w, y, u, self._ends, self.bins, hits, self.pit_counts
+        )
+        if not scored:
             return  # a non-finite marginal is not scored (the step stays NaN / uncounted)
-        if w.min() < 0:
-            return
-        s = WeightedSample(x, w)
-        self.crps_time[n] = float(np.mean(crps(s, y)))
-        self.hits[:, n] = np.count_nonzero(covered_levels(s, y, self.levels), axis=1)
-        self.pit_counts += rank_histogram(pit(s, y, u), self.bins)
+        self.crps_time[n] = value
+        self.hits[:, n] = hits
         self.n_scored[n] = y.shape[0]
 
     def _score_gaussian(self, n: int, mean: np.ndarray, std: np.ndarray) -> None:

@@ -105,14 +105,21 @@ def ensure_plugins(modules: list[str], base_dir: str | None = None) -> None:
         _IMPORTED.add(name)
 
 
-_SPECS: dict[str, Spec] = {}
+_SPECS: dict[str, tuple[Spec, str]] = {}
+
+
+def _spec_and_hash(spec_json: str) -> tuple[Spec, str]:
+    """The Spec of ``spec_json`` and its hash, made once per process (a cell's worker gets the
+    spec as JSON; hashing it cost about 0.1 ms a cell, twice, issue 23)."""
+    got = _SPECS.get(spec_json)
+    if got is None:
+        spec = Spec.from_dict(json.loads(spec_json))
+        got = _SPECS[spec_json] = (spec, spec.hash)
+    return got
 
 
 def _spec(spec_json: str) -> Spec:
-    s = _SPECS.get(spec_json)
-    if s is None:
-        s = _SPECS[spec_json] = Spec.from_dict(json.loads(spec_json))
-    return s
+    return _spec_and_hash(spec_json)[0]
 
 
 def make_data(spec: Spec, model_point: tuple[int, ...], run: int):
@@ -297,7 +304,7 @@ def written(ds: CellRecord | xr.Dataset) -> bool:
 
 
 def _run_cell(spec_json: str, key: CellKey) -> CellRecord:
-    spec = _spec(spec_json)
+    spec, spec_hash = _spec_and_hash(spec_json)
     ensure_plugins(spec.plugins, spec.import_path())
     t_start = time.perf_counter()
     try:
@@ -305,11 +312,11 @@ def _run_cell(spec_json: str, key: CellKey) -> CellRecord:
             from .observed import observed_cell
 
             model, data = _observed_data(spec, key.model_point, key.run)
-            compile_time = warm_up(spec, key, model, data["y"].values)
+            compile_time = warm_up(spec, key, model, data["y"].values, spec_hash)
             rec = CellRecord.from_dataset(observed_cell(spec, key, model, data, compile_time))
         else:
             model, (truth, y) = _simulated(spec, key.model_point, key.run)
-            compile_time = warm_up(spec, key, model, y)
+            compile_time = warm_up(spec, key, model, y, spec_hash)
             rec = _truth_cell(spec, key, model, truth, y, compile_time)
     except Exception:
         rec = CellRecord(
@@ -327,7 +334,7 @@ def _run_cell(spec_json: str, key: CellKey) -> CellRecord:
         run=key.run,
         model_point=json.dumps(list(key.model_point)),
         filter_point=json.dumps(list(key.filter_point)),
-        spec_hash=spec.hash,
+        spec_hash=spec_hash,
     )
     return rec
 

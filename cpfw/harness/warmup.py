@@ -23,14 +23,15 @@ __all__ = ["warm_up", "warm_before_workers"]
 _WARM: set[tuple] = set()
 
 
-def warm_up(spec: Any, key: Any, model: Any, y: Any) -> float:
+def warm_up(spec: Any, key: Any, model: Any, y: Any, spec_hash: str | None = None) -> float:
     """Run two cycles of a throwaway copy of ``key``'s filter once per process; seconds spent.
 
-    ``y``: the cell's observations on t_0..t_M, an (M + 1, d_y) array (row 0, t_0, unused).
+    ``y``: the cell's observations on t_0..t_M, an (M + 1, d_y) array (row 0, t_0, unused);
+    ``spec_hash``: ``spec.hash`` when the caller has it already.
     """
     from .cells import make_filter_for
 
-    tag = (spec.hash, key.label, key.model_point, key.filter_point)
+    tag = (spec_hash or spec.hash, key.label, key.model_point, key.filter_point)
     if tag in _WARM:
         return 0.0
     t0 = time.perf_counter()

@@ -20,8 +20,31 @@ from cpfw.validation import check_matrix, check_plugin_name, check_positive, che
 _DEFAULT_A = [[-0.5, 1.0], [-1.0, -0.5]]  # a damped rotation
 
 
+#: (F, Q) by (A, B B^T, dt): every model of a harness sweep point has the same matrices, and the
+#: block exponential was a tenth of a small cell's harness time (issue 23). Read-only arrays.
+_VAN_LOAN: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
 def van_loan(A: np.ndarray, BBt: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """(F, Q) of the exact transition over ``dt`` for dX = A X dt + B dW (BBt = B B^T)."""
+    """(F, Q) of the exact transition over ``dt`` for dX = A X dt + B dW (BBt = B B^T).
+
+    Kept per (A, B B^T, dt) for the process (read-only arrays): the same numbers as computing
+    them again."""
+    A = np.ascontiguousarray(A, dtype=float)
+    BBt = np.ascontiguousarray(BBt, dtype=float)
+    key = (A.shape, A.tobytes(), BBt.tobytes(), float(dt))
+    got = _VAN_LOAN.get(key)
+    if got is None:
+        got = _van_loan(A, BBt, dt)
+        for a in got:
+            a.setflags(write=False)
+        if len(_VAN_LOAN) >= 256:
+            _VAN_LOAN.clear()
+        _VAN_LOAN[key] = got
+    return got
+
+
+def _van_loan(A: np.ndarray, BBt: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     d = A.shape[0]
     M = np.zeros((2 * d, 2 * d))
     M[:d, :d] = -A

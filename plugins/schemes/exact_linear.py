@@ -13,6 +13,25 @@ from cpfw.errors import ParameterError
 from cpfw.protocols import ExtraDrift, Model, PluginSpec
 from cpfw.validation import check_states, check_window
 
+#: L with L L^T = Q by Q: the same Q in every model of a harness sweep point (issue 23).
+_FACTORS: dict[tuple, np.ndarray] = {}
+
+
+def noise_factor(Q: np.ndarray) -> np.ndarray:
+    """L = V sqrt(max(w, 0)) from the eigendecomposition Q = V diag(w) V^T (Q may be singular,
+    B of low rank), kept per Q for the process (read-only)."""
+    Q = np.ascontiguousarray(Q, dtype=float)
+    key = (Q.shape, Q.tobytes())
+    L = _FACTORS.get(key)
+    if L is None:
+        w, V = np.linalg.eigh(Q)
+        L = V * np.sqrt(np.clip(w, 0.0, None))
+        L.setflags(write=False)
+        if len(_FACTORS) >= 256:
+            _FACTORS.clear()
+        _FACTORS[key] = L
+    return L
+
 
 class ExactLinear:
     name = "exact_linear"
@@ -25,7 +44,6 @@ class ExactLinear:
                 f"exact_linear needs a linear model with transition(t0, t1); {model.name!r} has none",
             )
         self.model = model
-        self._chol: dict[tuple[float, float], np.ndarray] = {}
 
     def propagate(
         self,
@@ -50,13 +68,7 @@ class ExactLinear:
         if offset is not None:  # an affine drift (Ornstein-Uhlenbeck with a mean)
             out += offset(t0, t1)
         if noise:
-            key = (F.tobytes(), Q.tobytes())
-            L = self._chol.get(key)
-            if L is None:
-                w, V = np.linalg.eigh(Q)  # Q may be singular (B of low rank)
-                L = V * np.sqrt(np.clip(w, 0.0, None))
-                self._chol[key] = L
-            out += rng.standard_normal(out.shape) @ L.T
+            out += rng.standard_normal(out.shape) @ noise_factor(Q).T
         return np.ascontiguousarray(out)
 
 

@@ -173,3 +173,103 @@ def test_covered_levels_is_covered_at_each_level():
                 np.testing.assert_array_equal(got[j], scores.covered(s, y, a))
     with pytest.raises(cpfw.ParameterError, match="levels"):
         scores.covered_levels(s, y, (0.5, 1.0))
+
+
+class _Sample:
+    """A stand-in filter whose ``weighted_sample`` gives the next (x, w) of a list."""
+
+    def __init__(self, samples):
+        self.samples = iter(samples)
+
+    def weighted_sample(self):
+        return next(self.samples)
+
+
+def _reference_step(x, w, y, u, levels, bins):
+    """What ScoreCollector scored a step with before its compiled pass (issue 23): the public
+    functions on a WeightedSample. None when the step is not scored."""
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(w)) and w.sum() > 0) or w.min() < 0:
+        return None
+    s = WeightedSample(x, w)
+    return (
+        float(np.mean(scores.crps(s, y))),
+        np.count_nonzero(scores.covered_levels(s, y, levels), axis=1),
+        scores.rank_histogram(scores.pit(s, y, u), bins),
+    )
+
+
+def _samples(rng):
+    """(x, w, y) cases: sizes around numpy's pairwise blocks (8, 128), ties in the members and
+    the truth on a member, zero weights, equal weights, and samples that are not scored."""
+    out = []
+    for n in (1, 2, 7, 8, 9, 16, 50, 127, 128, 129, 136, 300, 1000):
+        for d in (1, 3):
+            x = rng.normal(size=(n, d)) * 10.0 ** rng.integers(-3, 3, size=d)
+            w = rng.dirichlet(np.full(n, 0.5)) * 10.0 ** rng.integers(-5, 5)
+            y = rng.normal(size=d)
+            out.append((x, w, y))
+            xt = np.round(x * 2) / 2  # ties
+            wz = w.copy()
+            wz[rng.random(n) < 0.3] = 0.0
+            if wz.sum() == 0:
+                wz[0] = 1.0
+            yt = xt[rng.integers(n)].copy()  # the truth on a tied member value
+            out.append((xt, wz, yt))
+            out.append((x, np.full(n, 1.0 / n), y))  # an ensemble
+    x = rng.normal(size=(20, 2))
+    for bad in ("nan_x", "inf_w", "neg_w", "zero_w"):
+        w = np.full(20, 0.05)
+        xb = x.copy()
+        if bad == "nan_x":
+            xb[3, 1] = np.nan
+        elif bad == "inf_w":
+            w[2] = np.inf
+        elif bad == "neg_w":
+            w[2] = -0.01
+        else:
+            w[:] = 0.0
+        out.append((xb, w, rng.normal(size=2)))
+    return out
+
+
+@pytest.mark.parametrize("levels", [(0.5, 0.9), (0.2, 0.5, 0.8, 0.95)])
+def test_collector_gives_the_public_functions_numbers_bit_for_bit(levels):
+    """The collector's compiled pass (cpfw._scores_numba) against the numpy functions it
+    replaces, step by step: the same CRPS bits, interval hits and PIT bins, and the same steps
+    left unscored."""
+    rng = np.random.default_rng(42)
+    cases = _samples(rng)
+    by_d = {}
+    for case in cases:
+        by_d.setdefault(case[0].shape[1], []).append(case)
+    n_scored = 0
+    for d, group in by_d.items():
+        truth = np.stack([y for _, _, y in group])
+        col = ScoreCollector(truth, np.random.default_rng(7), levels=levels, bins=10)
+        u_rng = np.random.default_rng(7)  # the collector's PIT uniforms, one row a step
+        pit_total = np.zeros(10, dtype=np.int64)
+        filt = _Sample([(x, w) for x, w, _ in group])
+        for step, (x, w, y) in enumerate(group):
+            col(filt)
+            want = _reference_step(x, w, y, u_rng.random(d), levels, 10)
+            if want is None:
+                assert np.isnan(col.crps_time[step]) and col.n_scored[step] == 0
+                assert not col.hits[:, step].any()
+                continue
+            n_scored += 1
+            assert col.crps_time[step] == want[0], (d, step)  # bits, not a tolerance
+            np.testing.assert_array_equal(col.hits[:, step], want[1])
+            pit_total += want[2]
+            assert col.n_scored[step] == d
+        np.testing.assert_array_equal(col.pit_counts, pit_total)
+    assert n_scored == len(cases) - 4
+
+
+def test_pairwise_sum_is_numpys_sum():
+    from cpfw._scores_numba import pairwise_sum
+
+    rng = np.random.default_rng(1)
+    for n in list(range(0, 140)) + [255, 256, 257, 1000, 4099]:
+        a = rng.normal(size=n) * 10.0 ** rng.integers(-8, 8, size=n)
+        assert pairwise_sum(a, 0, n) == np.sum(a), n
+        assert n < 2 or pairwise_sum(a, 1, n - 1) == np.sum(a[1:]), n

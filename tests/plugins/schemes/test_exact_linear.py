@@ -24,3 +24,26 @@ def test_exact_linear_refuses_nonlinear_model_and_extra_drift():
     k = cpfw.make_kernel("exact_linear", cpfw.make_model("linear_gaussian"))
     with pytest.raises(ParameterError, match="extra_drift"):
         k.propagate(np.zeros((1, 2)), 0, 1, np.random.default_rng(0), extra_drift=lambda x, t: x)
+
+
+def test_transitions_kept_per_process_are_the_computed_ones():
+    """van_loan and the noise factor are kept per matrices for the process (issue 23): the kept
+    arrays are the numbers computed afresh, read-only, and new matrices or a new dt get their
+    own."""
+    from cpfw_plugins.models.linear_gaussian import _van_loan, van_loan
+    from cpfw_plugins.schemes.exact_linear import noise_factor
+
+    A = np.array([[-0.3, 1.0], [-1.0, -0.2]])
+    BBt = np.array([[0.25, 0.05], [0.05, 0.16]])
+    F, Q = van_loan(A, BBt, 0.1)
+    F0, Q0 = _van_loan(A, BBt, 0.1)
+    np.testing.assert_array_equal(F, F0)
+    np.testing.assert_array_equal(Q, Q0)
+    assert van_loan(A, BBt, 0.1)[0] is F and not F.flags.writeable
+    assert not np.array_equal(van_loan(A, BBt, 0.2)[0], F)
+    assert not np.array_equal(van_loan(A + 0.01, BBt, 0.1)[0], F)
+    w, V = np.linalg.eigh(Q)
+    L = noise_factor(Q)
+    np.testing.assert_array_equal(L, V * np.sqrt(np.clip(w, 0.0, None)))
+    np.testing.assert_allclose(L @ L.T, Q, rtol=1e-12, atol=1e-15)
+    assert noise_factor(Q.copy()) is L and not L.flags.writeable
