@@ -433,13 +433,18 @@ def _run_processes(spec_json, keys, n, threads=1, out=None) -> Iterator[tuple[Ce
 
 
 def _run_pool(spec_json, keys, pool, out=None) -> Iterator[tuple[CellKey, xr.Dataset]]:
+    """The cells of ``keys`` on a pool handed in (``cpfw tune`` keeps one for its trials), the
+    small ones in batches as :func:`_run_processes` does (:func:`cell_batches`); closing the
+    iterator cancels the batches not yet started (a pruned trial)."""
     from concurrent.futures import as_completed
 
+    workers = getattr(pool, "_max_workers", None) or _default_workers()
+    batches = cell_batches(spec_json, keys, workers)
     with worker_env():  # a pool starts its workers during submits
-        futures = {pool.submit(run_cell_stored, spec_json, k, 1, out): k for k in keys}
+        futures = [pool.submit(run_cells_stored, spec_json, b, 1, out) for b in batches]
     try:
         for fut in as_completed(futures):
-            yield futures[fut], fut.result()
+            yield from fut.result()
     finally:
         for fut in futures:
             fut.cancel()

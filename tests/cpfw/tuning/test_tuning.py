@@ -533,3 +533,37 @@ def test_recover_reruns_a_trial_killed_while_drawing_its_parameters_with_none_fi
     fixed = {t.user_attrs["cpfw_retry_of"]: t.system_attrs["fixed_params"] for t in waiting}
     assert fixed == {whole.number: whole.params, part.number: {}}
     assert all(t.state.name == "FAIL" for t in study.get_trials() if t.number <= part.number)
+
+
+def test_tune_pool_batches_small_cells_with_the_serial_numbers(tmp_path, monkeypatch):
+    """cpfw tune's process pool gets the small cells of a trial in batches, as compare's does
+    (cell_batches: 16 cells on one worker, 2 to a task), and every trial's per-run objectives
+    are the serial tuning's, bit for bit (issue 23, item 3)."""
+    from cpfw.harness import executors
+
+    spec = known_spec(trials=2)
+    spec["n_runs"] = 16
+    tasks = []
+    make_pool = executors.process_pool
+
+    def counted_pool(*args, **kw):
+        pool = make_pool(*args, **kw)
+        submit = pool.submit
+
+        def counted(fn, *a, **k):
+            if fn is executors.run_cells_stored:
+                tasks.append(len(a[1]))  # the keys of the task
+            return submit(fn, *a, **k)
+
+        pool.submit = counted
+        return pool
+
+    monkeypatch.setattr(executors, "process_pool", counted_pool)
+    pooled = cpfw.tune(
+        spec, out=tmp_path / "p", executor="processes", max_workers=1, quiet=True, plot=False
+    )
+    serial = cpfw.tune(spec, out=tmp_path / "s", executor="serial", quiet=True, plot=False)
+    assert sum(tasks) == 2 * 16 and max(tasks) == 2 and len(tasks) == 2 * 8
+    assert list(pooled["state"].values) == list(serial["state"].values) == ["COMPLETE"] * 2
+    np.testing.assert_array_equal(pooled["run_objective"].values, serial["run_objective"].values)
+    assert np.unique(serial["run_objective"].values).size > 2  # the runs differ
