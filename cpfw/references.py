@@ -71,8 +71,22 @@ def _signature(func: Any) -> inspect.Signature | None:
         return None
 
 
+_CALLABLE_PARAMETERS: dict[Any, frozenset[str]] = {}
+
+
 def callable_parameters(factory: Any) -> frozenset[str]:
-    """Names of the factory's parameters whose annotation names ``Callable`` (may be empty)."""
+    """Names of the factory's parameters whose annotation names ``Callable`` (may be empty);
+    read once per factory for the process."""
+    try:
+        return _CALLABLE_PARAMETERS[factory]
+    except KeyError:
+        got = _CALLABLE_PARAMETERS[factory] = _callable_parameters(factory)
+        return got
+    except TypeError:  # unhashable
+        return _callable_parameters(factory)
+
+
+def _callable_parameters(factory: Any) -> frozenset[str]:
     sig = cached_signature(factory)
     if sig is None:
         return frozenset()

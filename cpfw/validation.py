@@ -68,15 +68,20 @@ _EXACT_FLOAT_INT = 2**53
 MEMORY_FRACTION = 0.5
 
 
+_PHYSICAL_MEMORY: list[int] = []  # read once per process
+
+
 def memory_limit() -> int:
     """Bytes a single allocation plan may use: MEMORY_FRACTION of physical memory (else 8 GiB)."""
-    import os
+    if not _PHYSICAL_MEMORY:
+        import os
 
-    try:
-        phys = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (AttributeError, ValueError, OSError):
-        phys = 16 * 2**30
-    return int(MEMORY_FRACTION * phys)
+        try:
+            phys = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+        except (AttributeError, ValueError, OSError):
+            phys = 16 * 2**30
+        _PHYSICAL_MEMORY.append(int(phys))
+    return int(MEMORY_FRACTION * _PHYSICAL_MEMORY[0])
 
 
 def format_bytes(n: float) -> str:
