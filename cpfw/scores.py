@@ -61,6 +61,7 @@ __all__ = [
     "covered_levels",
     "rank_histogram",
     "ScoreCollector",
+    "warm_scores",
 ]
 
 #: Nominal levels of the central intervals whose coverage is recorded.
@@ -181,6 +182,24 @@ def rank_histogram(pit_values: np.ndarray, bins: int = PIT_BINS) -> np.ndarray:
     v = v[np.isfinite(v)]
     idx = np.minimum((v * bins).astype(np.int64), bins - 1)
     return np.bincount(idx, minlength=bins)
+
+
+_WARM: list[bool] = []
+
+
+def warm_scores() -> None:
+    """Compile (or load from numba's cache) the collector's kernel once per process, on a
+    two-member sample: the harness's JIT warm-up calls it, so that worker processes forked
+    after the warm-up start with it loaded (docs/performance.md#per-cell-overhead)."""
+    if _WARM:
+        return
+    xt = np.array([[0.0, 1.0]])
+    hits = np.zeros(1, dtype=np.int64)
+    counts = np.zeros(PIT_BINS, dtype=np.int64)
+    ends = np.array([0.25, 0.75]) - 1e-12
+    score_step(xt, np.argsort(xt, axis=1), np.full(2, 0.5), np.zeros(1), np.full(1, 0.5), ends,
+               PIT_BINS, hits, counts)  # fmt: skip
+    _WARM.append(True)
 
 
 class ScoreCollector:

@@ -21,6 +21,7 @@ text) is written by xarray as netCDF4 instead.
 
 from __future__ import annotations
 
+import functools
 import struct
 from collections.abc import Iterable, Iterator, Mapping
 from typing import Any
@@ -264,11 +265,19 @@ _NC_TYPE = {
 _PAD = {"b": b"\x81", "c": b"\x00", "S": b"\x00"}
 _ABSENT = b"\x00" * 8
 _INT = struct.Struct(">i")
+_ONE = _INT.pack(1)
 
 
+@functools.lru_cache(maxsize=4096)  # the same variable and attribute names in every cell
 def _name_bytes(name: str) -> bytes:
     b = name.encode("latin1")
     return _INT.pack(len(b)) + b + b"\x00" * (-len(b) % 4)
+
+
+_SCALAR = {  # numpy scalar type -> (netCDF type tag, big-endian struct of one value)
+    np.float64: (_NC_TYPE["d", 8], struct.Struct(">d")),
+    np.int32: (_NC_TYPE["i", 4], _INT),
+}
 
 
 def _att_bytes(value: Any) -> bytes:
@@ -276,6 +285,9 @@ def _att_bytes(value: Any) -> bytes:
     if isinstance(value, str):
         b = value.encode("ascii") or b"\x00"  # numpy's "S" of "" is one NUL byte
         return _NC_TYPE["c", 1] + _INT.pack(len(b)) + b + b"\x00" * (-len(b) % 4)
+    scalar = _SCALAR.get(type(value))
+    if scalar is not None:  # the bytes of numpy's big-endian copy, without the array
+        return scalar[0] + _ONE + scalar[1].pack(value)
     a = np.asarray(value)
     data = a.astype(a.dtype.newbyteorder(">")).tobytes()
     return (

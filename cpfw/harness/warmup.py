@@ -29,6 +29,7 @@ def warm_up(spec: Any, key: Any, model: Any, y: Any, spec_hash: str | None = Non
     ``y``: the cell's observations on t_0..t_M, an (M + 1, d_y) array (row 0, t_0, unused);
     ``spec_hash``: ``spec.hash`` when the caller has it already.
     """
+    from ..scores import warm_scores
     from .cells import make_filter_for
 
     tag = (spec_hash or spec.hash, key.label, key.model_point, key.filter_point)
@@ -36,6 +37,7 @@ def warm_up(spec: Any, key: Any, model: Any, y: Any, spec_hash: str | None = Non
         return 0.0
     t0 = time.perf_counter()
     try:
+        warm_scores()  # the calibration scores' kernel, once per process
         filt = make_filter_for(spec, key, model)
         for z in np.asarray(y, dtype=float)[1:3]:
             filt.predict(z)
