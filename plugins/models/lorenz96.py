@@ -51,6 +51,8 @@ from ._lorenz96_numba import (
     l96_rk4_window,
     l96_rk4_window_serial,
 )
+from ._sgemm_packed import AVAILABLE as PACKED_SGEMM
+from ._sgemm_packed import MR, pack_rows
 
 PRECISIONS = ("auto", "double", "mixed")
 #: "auto" takes the mixed path when max|E| <= DOMINANCE * min|D| (see :func:`split_dominant`).
@@ -81,9 +83,12 @@ def split_dominant(H: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, b
 
 
 #: Smallest H (d_o x d_x entries) for which "auto" takes the mixed kernel: below it the float32
-#: conversions cost more than the faster products save (measured crossover on 2 cores, N = 100:
-#: 37,500 entries double 45.6 vs mixed 48.6 ms a cycle; 54,000 entries 61.2 vs 49.8 ms).
-MIXED_MIN_SIZE = 45_000
+#: conversions cost as much as the faster products save. Measured crossover of the particle-minor
+#: kernels (2-core Intel Xeon @ 2.00GHz, N = 100, one thread, CPU ms a CPF cycle, min of 5
+#: interleaved rounds, paper's H): 48 x 80 = 3,840 entries double 12.5 vs mixed 12.9 (a tie);
+#: 6,000 (d_x = 100) 18.1 vs 14.4; 13,500 (150) 54.6 vs 27.4; 24,000 (200) 54.4 vs 39.1;
+#: 37,500 (250) 80.5 vs 60.7 (docs/performance.md#speed).
+MIXED_MIN_SIZE = 6_000
 
 
 def resolve_precision(precision: str, H: np.ndarray) -> str:
@@ -133,6 +138,24 @@ def barrier_operator(cache: dict, H: np.ndarray, precision: str) -> tuple[str, t
         cache.clear()
     cache[key] = (H, prepared)
     return prepared
+
+
+def packed_operands(cache: dict, E32: np.ndarray, ET32: np.ndarray, packed: bool = PACKED_SGEMM):
+    """E and E^T packed once for the mixed kernel's micro-kernel products (``_sgemm_packed``),
+    kept in ``cache`` beside :func:`barrier_operator`'s entries; both empty ((0, 0, MR)), so that
+    the kernel calls BLAS, where ``packed`` is False (no AVX-512 on this CPU)."""
+    if not packed:
+        empty = np.zeros((0, 0, MR), dtype=np.float32)
+        return empty, empty
+    key = ("packed", id(E32))
+    got = cache.get(key)
+    if got is not None and got[0] is E32:
+        return got[1]
+    ops = (pack_rows(E32), pack_rows(ET32))
+    if len(cache) >= 64:
+        cache.clear()
+    cache[key] = (E32, ops)
+    return ops
 
 
 def check_window_steps_spinup(spinup: float, h: float) -> None:
@@ -422,7 +445,7 @@ class Lorenz96EulerMaruyama:
 
     def __init__(self, model: Lorenz96):
         self.model = model
-        self._operators: dict[tuple[int, str], tuple[np.ndarray, tuple]] = {}
+        self._operators: dict[tuple, tuple[np.ndarray, tuple]] = {}
 
     def propagate(
         self,
@@ -495,6 +518,8 @@ class Lorenz96EulerMaruyama:
         kind, ops = self._barrier_operator(H, precision)
         if guided and kind == "csr":
             kind, ops = "double", (np.ascontiguousarray(H, dtype=np.float64),)
+        if kind == "mixed":  # + E and E^T packed once (docs/performance.md#speed)
+            ops = (*ops, *packed_operands(self._operators, ops[2], ops[3]))
         tail = (
             np.ascontiguousarray(w, dtype=np.float64),
             np.ascontiguousarray(c_start, dtype=np.float64),
