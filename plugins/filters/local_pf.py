@@ -49,12 +49,21 @@ from cpfw.particle import ParticleFilter
 from cpfw.protocols import Constraint, Kernel, Model, PluginSpec
 from cpfw.rng import RngLike
 from cpfw.streams import particle_streams
-from cpfw.threads import thread_limit
+from cpfw.threads import serial_region, thread_limit
 from cpfw.validation import check_choice, check_float, check_int
 
 from ._filter_checks import check_loc_radius, model_ring_or_line, refuse_weighting_constraint
 from ._localisation import gaspari_cohn, grid_distances
-from ._lpf_numba import local_assemble, local_jitter, local_weights_resample, minimise_adjustment
+from ._lpf_numba import (
+    local_assemble,
+    local_assemble_serial,
+    local_jitter,
+    local_jitter_serial,
+    local_weights_resample,
+    local_weights_resample_serial,
+    minimise_adjustment,
+    minimise_adjustment_serial,
+)
 
 __all__ = [
     "LocalPF",
@@ -367,7 +376,8 @@ class LocalPF(ParticleFilter):
         mean, var, ess, logz, var_f = (np.empty(d_x) for _ in range(5))
         anc = self._anc
         with thread_limit(self.threads):
-            local_weights_resample(
+            serial = serial_region(math.inf)  # one thread, or the deferred warm-up: the twins
+            (local_weights_resample_serial if serial else local_weights_resample)(
                 x, ll, dead, self.idx, self.rho, u, LOGLIK_LIMIT, anc, mean, var, ess, logz, var_f
             )
         if not (ess > 0).all() or not (np.isfinite(mean).all() and np.isfinite(var).all()):
@@ -377,12 +387,13 @@ class LocalPF(ParticleFilter):
         out = np.empty_like(x)
         with thread_limit(self.threads):
             if self.ancestry == "min_adjustment":
-                minimise_adjustment(anc)
-            local_assemble(x, anc, self.smoothing, self.geometry[0] == "ring", out)
+                (minimise_adjustment_serial if serial else minimise_adjustment)(anc)
+            assemble = local_assemble_serial if serial else local_assemble
+            assemble(x, anc, self.smoothing, self.geometry[0] == "ring", out)
             if self.jitter > 0:
                 states = particle_streams(self.rng, self.N)
                 sd2 = jitter_variance(self.jitter, var, var_f, ess, self.N, self.jitter_bound)
-                local_jitter(out, np.sqrt(sd2), states)
+                (local_jitter_serial if serial else local_jitter)(out, np.sqrt(sd2), states)
         self._z_prev = z
         self.ess = float(ess.mean())
         self.ess_min = float(ess.min())

@@ -145,11 +145,13 @@ LORENZ96_SCRIPT = textwrap.dedent(
     from cpfw.harness.warmup import warm_before_workers
 
     # what compare() does in the calling process before its pool starts, for the paper's quick
-    # Fig. 1 spec: validate it (every model, with its spin-up) and warm the filters up
-    quick = load_spec(Path(executors.__file__).parent / "specs" / "erdogan2026_fig1_quick.toml")
-    validate(quick)
-    warm_before_workers(quick, cell_keys(quick), 1)
-    assert start_method() == "fork", fork_refusal()
+    # Fig. 1 spec and the Lorenz-96 benchmark's (its local PF): validate it (every model, with
+    # its spin-up) and warm the filters up
+    for name in ("erdogan2026_fig1_quick", "lorenz96_benchmark_gaussian_quick"):
+        quick = load_spec(Path(executors.__file__).parent / "specs" / f"{name}.toml")
+        validate(quick)
+        warm_before_workers(quick, cell_keys(quick), 1)
+        assert start_method() == "fork", (name, fork_refusal())
 
     SPEC = {
         "seed": 3,
@@ -181,8 +183,9 @@ LORENZ96_SCRIPT = textwrap.dedent(
 
 
 def test_lorenz96_specs_fork_and_give_the_serial_numbers():
-    """Preparing a Lorenz-96 spec (the spin-ups, the warm-up) runs the kernels' serial twins and
-    leaves numba's threading layer down, so its workers are forked; same numbers as serial."""
+    """Preparing a Lorenz-96 spec (the spin-ups, the warm-up, the local PF's analysis) runs the
+    kernels' serial twins and leaves numba's threading layer down, so its workers are forked;
+    same numbers as serial."""
     res = _run(LORENZ96_SCRIPT)
     assert res.returncode == 0 and res.stdout.strip().endswith("ok"), res.stderr
 

@@ -126,3 +126,44 @@ def test_the_fused_kernels_give_the_same_numbers_on_both_paths():
             with thread_limit(threads):
                 got.append(kernel.propagate(x, 0.0, 0.1, np.random.default_rng(4)))
         np.testing.assert_array_equal(got[0], got[1])
+
+
+def test_local_pf_serial_kernels_are_the_parallel_ones_bit_for_bit():
+    """The local PF's four analysis kernels and their serial twins (a filter on one thread, the
+    harness's warm-up), on 1 and 2 threads: the same outputs, bit for bit."""
+    from cpfw_plugins.filters import _lpf_numba as L
+
+    rng = np.random.default_rng(8)
+    N, d_x, d_y, m = 37, 24, 14, 5
+    x = rng.normal(size=(N, d_x))
+    ll = -0.5 * rng.normal(size=(N, d_y)) ** 2 * 30.0
+    dead = rng.random(N) < 0.1
+    idx = rng.integers(0, d_y, size=(d_x, m))
+    rho = rng.random((d_x, m)) * (rng.random((d_x, m)) < 0.7)
+    rho[3] = 0.0  # a component with no observation near it (flat weights)
+    u = rng.random(N)
+    sd = rng.random(d_x)
+    got = []
+    for which, threads in (("parallel", 1), ("parallel", TWO), ("serial", None)):
+        sfx = "_serial" if which == "serial" else ""
+        anc = np.empty((d_x, N), dtype=np.int64)
+        stats = [np.empty(d_x) for _ in range(5)]
+        out = np.empty_like(x)
+        smoothed = np.empty_like(x)
+        states = particle_streams(np.random.default_rng(5), N)
+        with thread_limit(threads or 1):
+            getattr(L, "local_weights_resample" + sfx)(x, ll, dead, idx, rho, u, 1e12, anc, *stats)
+            raw = anc.copy()
+            getattr(L, "minimise_adjustment" + sfx)(anc)
+            getattr(L, "local_assemble" + sfx)(x, anc, 0, True, out)
+            getattr(L, "local_assemble" + sfx)(x, anc, 2, False, smoothed)
+            plain = out.copy()
+            getattr(L, "local_jitter" + sfx)(out, sd, states)
+        got.append((raw, anc, *stats, plain, smoothed, out, states))
+    for a, b in zip(got[0], got[2], strict=True):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(got[1], got[2], strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(got[2][0], got[2][1])  # the adjustment moved ancestors
+    assert not np.array_equal(got[2][-4], got[2][-3])  # smoothing changed particles
+    assert np.isfinite(got[2][2]).all() and np.isnan(got[2][2]).sum() == 0
