@@ -46,6 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 import xarray as xr
 
+from ._scores_numba import score_step
 from .errors import ParameterError
 
 __all__ = [
@@ -60,6 +61,7 @@ __all__ = [
     "covered_levels",
     "rank_histogram",
     "ScoreCollector",
+    "warm_scores",
 ]
 
 #: Nominal levels of the central intervals whose coverage is recorded.
@@ -182,6 +184,24 @@ def rank_histogram(pit_values: np.ndarray, bins: int = PIT_BINS) -> np.ndarray:
     return np.bincount(idx, minlength=bins)
 
 
+_WARM: list[bool] = []
+
+
+def warm_scores() -> None:
+    """Compile (or load from numba's cache) the collector's kernel once per process, on a
+    two-member sample: the harness's JIT warm-up calls it, so that worker processes forked
+    after the warm-up start with it loaded (docs/performance.md#per-cell-overhead)."""
+    if _WARM:
+        return
+    xt = np.array([[0.0, 1.0]])
+    hits = np.zeros(1, dtype=np.int64)
+    counts = np.zeros(PIT_BINS, dtype=np.int64)
+    ends = np.array([0.25, 0.75]) - 1e-12
+    score_step(xt, np.argsort(xt, axis=1), np.full(2, 0.5), np.zeros(1), np.full(1, 0.5), ends,
+               PIT_BINS, hits, counts)  # fmt: skip
+    _WARM.append(True)
+
+
 class ScoreCollector:
     """Scores of a filter's marginals against the truth, accumulated step by step.
 
@@ -211,6 +231,11 @@ class ScoreCollector:
         self.rng = rng
         self.levels = tuple(float(a) for a in levels)
         self.bins = int(bins)
+        lv = np.asarray(self.levels, dtype=float)
+        if not np.all((lv > 0.0) & (lv < 1.0)):
+            raise ParameterError("levels", f"must lie in (0, 1), got {list(levels)!r}")
+        # the interval ends' CDF levels as covered_levels compares them: (1 -+ a) / 2 - 1e-12
+        self._ends = np.concatenate([0.5 * (1.0 - lv), 0.5 * (1.0 + lv)]) - 1e-12
         M = self.truth.shape[0]
         self.crps_time = np.full(M, np.nan)
         self.hits = np.zeros((len(self.levels), M), dtype=np.int64)
@@ -241,14 +266,23 @@ class ScoreCollector:
         x, w = sample
         y = self.truth[n]
         u = self.rng.random(y.shape[0])
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(w)) and w.sum() > 0):
+        x = np.asarray(x, dtype=float)
+        w = np.ascontiguousarray(w, dtype=float)
+        if x.ndim == 1:
+            x = x[:, None]
+        if x.ndim != 2 or w.shape != (x.shape[0],):
+            raise ParameterError("w", f"expected x (N, d) and w (N,), got {x.shape} and {w.shape}")
+        # crps, covered_levels, pit and rank_histogram of WeightedSample(x, w) in one compiled
+        # pass, the same operations in the same order (cpfw._scores_numba); numpy's sort order
+        xt = np.ascontiguousarray(x.T)
+        hits = np.zeros(len(self.levels), dtype=np.int64)
+        scored, value = score_step(
+            xt, np.argsort(xt, axis=1), w, y, u, self._ends, self.bins, hits, self.pit_counts
+        )
+        if not scored:
             return  # a non-finite marginal is not scored (the step stays NaN / uncounted)
-        if w.min() < 0:
-            return
-        s = WeightedSample(x, w)
-        self.crps_time[n] = float(np.mean(crps(s, y)))
-        self.hits[:, n] = np.count_nonzero(covered_levels(s, y, self.levels), axis=1)
-        self.pit_counts += rank_histogram(pit(s, y, u), self.bins)
+        self.crps_time[n] = value
+        self.hits[:, n] = hits
         self.n_scored[n] = y.shape[0]
 
     def _score_gaussian(self, n: int, mean: np.ndarray, std: np.ndarray) -> None:
