@@ -70,6 +70,18 @@ LEVELS = (0.5, 0.9)
 PIT_BINS = 10
 
 
+def _sample_arrays(x, w) -> tuple[np.ndarray, np.ndarray]:
+    """A weighted sample as float arrays: members x (N, d) (a 1-D x is one component) and
+    contiguous weights w (N,); a ParameterError naming ``w`` when the shapes do not match."""
+    x = np.asarray(x, dtype=float)
+    w = np.ascontiguousarray(w, dtype=float)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2 or w.shape != (x.shape[0],):
+        raise ParameterError("w", f"expected x (N, d) and w (N,), got {x.shape} and {w.shape}")
+    return x, w
+
+
 @dataclass(frozen=True)
 class WeightedSample:
     """A weighted sample sorted per component (built once per step, shared by every score).
@@ -95,12 +107,7 @@ class WeightedSample:
     cdf: np.ndarray
 
     def __init__(self, x: np.ndarray, w: np.ndarray):
-        x = np.asarray(x, dtype=float)
-        w = np.asarray(w, dtype=float)
-        if x.ndim == 1:
-            x = x[:, None]
-        if x.ndim != 2 or w.shape != (x.shape[0],):
-            raise ParameterError("w", f"expected x (N, d) and w (N,), got {x.shape} and {w.shape}")
+        x, w = _sample_arrays(x, w)
         total = w.sum()
         if not np.isfinite(total) or total <= 0 or np.any(w < 0):
             raise ParameterError("w", "weights must be non-negative with a positive finite sum")
@@ -266,12 +273,7 @@ class ScoreCollector:
         x, w = sample
         y = self.truth[n]
         u = self.rng.random(y.shape[0])
-        x = np.asarray(x, dtype=float)
-        w = np.ascontiguousarray(w, dtype=float)
-        if x.ndim == 1:
-            x = x[:, None]
-        if x.ndim != 2 or w.shape != (x.shape[0],):
-            raise ParameterError("w", f"expected x (N, d) and w (N,), got {x.shape} and {w.shape}")
+        x, w = _sample_arrays(x, w)
         # crps, covered_levels, pit and rank_histogram of WeightedSample(x, w) in one compiled
         # pass, the same operations in the same order (cpfw._scores_numba); numpy's sort order
         xt = np.ascontiguousarray(x.T)
