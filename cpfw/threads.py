@@ -19,7 +19,8 @@ from __future__ import annotations
 import contextlib
 import os
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import numpy as np
 
@@ -34,6 +35,7 @@ __all__ = [
     "region_threads",
     "resolve_threads",
     "serial_region",
+    "window_call",
     "thread_limit",
 ]
 
@@ -170,6 +172,16 @@ def serial_region(work: float) -> bool:
     import numba
 
     return numba.get_num_threads() == 1
+
+
+def window_call(work: float, parallel: Callable, serial: Callable, *args: Any) -> Any:
+    """``serial(*args)`` when :func:`serial_region` says ``work`` runs on one thread (the serial
+    twin: the same numbers bit for bit, numba's threading layer left down), else
+    ``parallel(*args)`` inside :func:`region_threads`."""
+    if serial_region(work):
+        return serial(*args)
+    with region_threads(work):
+        return parallel(*args)
 
 
 @contextlib.contextmanager

@@ -14,8 +14,6 @@ Generator given to the factory, so one seed gives one model.
 
 from __future__ import annotations
 
-import contextlib
-
 import numpy as np
 
 from cpfw import hookimpl
@@ -26,7 +24,7 @@ from cpfw.obs_models import NOISE_KINDS, make_observation
 from cpfw.protocols import ExtraDrift, PluginSpec
 from cpfw.rng import RngLike, as_generator
 from cpfw.streams import particle_streams
-from cpfw.threads import region_threads, serial_region
+from cpfw.threads import window_call
 from cpfw.validation import (
     check_choice,
     check_dimension,
@@ -466,12 +464,9 @@ class Lorenz96EulerMaruyama:
         noisy = bool(noise and m.sigma_x > 0)
         # one stream per particle, seeded from rng (none drawn without noise)
         states = particle_streams(rng, out.shape[0]) if noisy else _no_streams(out.shape[0])
-        work = out.size * J
-        if serial_region(work):  # small windows (one particle, simulate): the serial twin
-            l96_em_window_serial(out, J, h, m.F, m.sigma_x, states, noisy)
-        else:
-            with region_threads(work):
-                l96_em_window(out, J, h, m.F, m.sigma_x, states, noisy)
+        # small windows (one particle, simulate): the serial twin
+        args = (out, J, h, m.F, m.sigma_x, states, noisy)
+        window_call(out.size * J, l96_em_window, l96_em_window_serial, *args)
         return out
 
     def propagate_barrier(
@@ -539,15 +534,15 @@ class Lorenz96EulerMaruyama:
         # (N < 128) runs on one thread (docs/performance.md#threads-under-load)
         tiles = barrier_tiles(n)
         work = out.size * J if kind == "csr" or tiles > 1 else 0
-        serial = serial_region(work)  # one thread: the serial twins (the same bits)
-        with contextlib.nullcontext() if serial else region_threads(work):
-            if kind == "csr":
-                (l96_barrier_window_csr_serial if serial else l96_barrier_window_csr)(*args)
-            elif kind == "mixed":
-                mixed = l96_barrier_window_mixed_serial if serial else l96_barrier_window_mixed
-                mixed(*args, tiles, logw)
-            else:
-                (l96_barrier_window_serial if serial else l96_barrier_window)(*args, tiles, logw)
+        # one thread: the serial twins (the same bits)
+        if kind == "csr":
+            window_call(work, l96_barrier_window_csr, l96_barrier_window_csr_serial, *args)
+        elif kind == "mixed":
+            pair = (l96_barrier_window_mixed, l96_barrier_window_mixed_serial)
+            window_call(work, *pair, *args, tiles, logw)
+        else:
+            pair = (l96_barrier_window, l96_barrier_window_serial)
+            window_call(work, *pair, *args, tiles, logw)
         return (out, logw) if guided else out
 
     def _barrier_operator(self, H: np.ndarray, precision: str) -> tuple[str, tuple]:
@@ -590,12 +585,8 @@ class Lorenz96RK4:
         out, t0, t1, J, h = start_window(m, x, t0, t1)
         noisy = bool(noise and self.stochastic and m.sigma_x > 0)
         states = particle_streams(rng, out.shape[0]) if noisy else _no_streams(out.shape[0])
-        work = 4 * out.size * J  # four stages a step
-        if serial_region(work):
-            l96_rk4_window_serial(out, J, h, m.F, m.sigma_x, states, noisy)
-        else:
-            with region_threads(work):
-                l96_rk4_window(out, J, h, m.F, m.sigma_x, states, noisy)
+        args = (out, J, h, m.F, m.sigma_x, states, noisy)
+        window_call(4 * out.size * J, l96_rk4_window, l96_rk4_window_serial, *args)  # 4 stages
         return out
 
 
