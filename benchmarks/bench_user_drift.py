@@ -1,6 +1,6 @@
 """A user's own drift against the built-in: Lorenz-96 as ``user_sde`` with an ``@njit`` drift.
 
-    python benchmarks/bench_user_drift.py [--d-x 400] [--N 100] [--cycles 5] [--rounds 3] [--no-cpf]
+    python benchmarks/bench_user_drift.py [--d-x 100 400] [--N 100] [--cycles 5] [--rounds 3] [--no-cpf]
 
 Models of the same Lorenz-96 (docs/performance.md#user-drift): the built-in ``lorenz96``
 (its fused kernel), ``user_sde`` with the drift as an ``@numba.njit`` function (fused into the
@@ -14,7 +14,7 @@ load average (the machine's other work raises CPU time too when it shares a core
 Then the same for the barrier CPF: the built-in's fused barrier kernel, user_sde's (the user drift
 fused into the barrier kernel with the built-in's products, dense H), and user_sde with the
 generic barrier drift. Target (issue 23): the fused user drift within 1.2x of the built-in, for
-the bootstrap PF and the CPF.
+the bootstrap PF and the CPF. Each state dimension of ``--d-x`` (default 100 and 400) in turn.
 """
 
 from __future__ import annotations
@@ -115,13 +115,23 @@ def report(title: str, got: dict[str, list], args) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> dict:
+    """Run every case for each ``--d-x``; returns {d_x: {case: median CPU ratio to the built-in,
+    and "cpf": the same for the CPF}}."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--d-x", type=int, default=400)
+    ap.add_argument("--d-x", type=int, nargs="+", default=[100, 400])
     ap.add_argument("--N", type=int, default=100)
     ap.add_argument("--cycles", type=int, default=5)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--no-cpf", dest="cpf", action="store_false", help="the bootstrap PF only")
     args = ap.parse_args(argv)
+    out = {}
+    for d_x in args.d_x:
+        out[d_x] = run(argparse.Namespace(**{**vars(args), "d_x": d_x}))
+    return out
+
+
+def run(args) -> dict:
+    """The cases at one state dimension ``args.d_x``."""
     ref = cpfw.make_model("lorenz96", d_x=args.d_x, n_obs=args.cycles + 1, rng=0)
     user = cpfw.make_model(
         "user_sde", drift=l96_drift, d_x=args.d_x, diffusion=ref.sigma_x, H=ref.H,
@@ -149,33 +159,49 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 def drift_alone(ref, args, steps: int = 100) -> None:
-    """The drift's own share of a cycle: each drift called as the fused kernel calls it (8 rows
-    at a time, ``steps`` times, over the N particles), no draws; the built-in's drift function
-    (its halo loop) beside the two user drifts. CPU ms per cycle, median of ``args.rounds``."""
+    """The drift's own share of a cycle: each drift called as the fused kernels call it (inlined,
+    d_x a compile-time constant, 8 rows at a time, ``steps`` times over the N particles, the rows
+    moved by h times the drift, no draws); the built-in's drift function (its halo loop) beside
+    the two user drifts. CPU ms per cycle, median of ``args.rounds``."""
     from cpfw_plugins.models._lorenz96_numba import l96_drift_numba
+    from cpfw_plugins.models._user_sde_numba import inlined_drift
 
-    @numba.njit
-    def calls(drift, x, steps, rows):
-        s = 0.0
-        for r0 in range(0, x.shape[0], rows):
-            block = np.ascontiguousarray(x[r0 : r0 + rows])
-            for j in range(steps):
-                s += drift(block, j * 1e-3)[0, 0]
-        return s
+    D = args.d_x
+
+    def calls_of(drift):
+        @numba.njit
+        def calls(x, steps, rows):
+            s = 0.0
+            block = np.empty((rows, D))  # made here: the inlined drift sees D as a constant
+            for r0 in range(0, x.shape[0] - rows + 1, rows):
+                block[:] = x[r0 : r0 + rows]
+                for j in range(steps):
+                    a = drift(block, j * 1e-3)
+                    for i in range(rows):
+                        for k in range(D):
+                            block[i, k] += 1e-3 * a[i, k]
+                s += block[0, 0]
+            return s
+
+        return calls
 
     builtin = numba.njit(lambda x, t: l96_drift_numba(x, 8.0))
     x = ref.sample_prior(args.N, np.random.default_rng(0))
     cases = {"built-in drift": builtin, "@njit drift": l96_drift, "halo drift": l96_halo_drift}
+    cases = {name: calls_of(inlined_drift(fn)) for name, fn in cases.items()}
     times: dict[str, list] = {name: [] for name in cases}
     for fn in cases.values():
-        calls(fn, x, 1, 8)  # compile
+        fn(x, 1, 8)  # compile
     for _ in range(args.rounds):
         for name, fn in cases.items():
             c = time.process_time()
-            calls(fn, x, steps, 8)
+            fn(x, steps, 8)
             times[name].append(time.process_time() - c)
     line = ", ".join(f"{n} {1e3 * np.median(v):.1f} ms" for n, v in times.items())
-    print(f"the drift alone, {steps} steps x {args.N} particles (8 rows a call), CPU: {line}")
+    print(
+        f"the drift alone (inlined, d_x a constant), {steps} steps x {args.N} particles "
+        f"(8 rows a call), CPU: {line}"
+    )
 
 
 def cpf(ref, user, halo, y, args) -> dict[str, float]:

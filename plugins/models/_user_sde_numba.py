@@ -12,8 +12,18 @@ the mixed one, which holds the block particle-minor as the built-in does, on a r
 ``states[i]`` in the order step, component, as the generic ``euler_maruyama`` kernel draws them:
 both give the same numbers, for any thread count.
 
-The kernel closes over the user's function, so it is compiled once per drift and process (numba
-cannot cache a closure on disk); :func:`user_em_kernel` keeps one per drift.
+The kernels take the drift inlined (:func:`inlined_drift`: its Python function compiled again
+with numba's ``inline="always"``, so that it becomes part of the kernel's own code) and the state
+dimension d_x as a compile-time constant: the drift's ``x.shape[1]`` is then a constant, so a
+``%`` by it is a multiplication and the drift's loops have a known length, and a drift written
+with ``%`` and negative indices runs as fast as one through a halo buffer
+(docs/performance.md#user-drift-round-5). The arithmetic is the same (no fast-math), so are the
+numbers. A drift with options that inlining would drop (``fastmath``, ``parallel``,
+``error_model``, ...) is called as it is, and so is one whose inlined form does not compile
+(:class:`InlineOrCall`).
+
+The kernels close over the user's function, so they are compiled once per drift, d_x and process
+(numba cannot cache a closure on disk); :func:`user_em_kernel` keeps one per drift and d_x.
 """
 
 from __future__ import annotations
@@ -102,8 +112,68 @@ def is_numba_function(fn: object) -> bool:
     return bool(is_jitted(fn))
 
 
-def user_em_kernel(drift: Callable, serial: bool = False) -> Callable:
-    """The fused window ``em(x, n_steps, t0, h, s, states, noise, n_tiles)`` for the jitted ``drift``.
+#: Options of a jitted drift that inlining keeps as they are: the kernel is compiled with the same
+#: (none of them changes a number). Any other option (fastmath, error_model, parallel, locals,
+#: ...) would be lost in the kernel's own flags, so such a drift is called, not inlined.
+_INLINE_SAFE_OPTIONS = {"nopython": True, "boundscheck": None, "cache": True, "nogil": True}
+
+
+def inlined_drift(drift: Callable) -> Callable | None:
+    """The jitted ``drift`` compiled again from its Python function with ``inline="always"`` (numba
+    inlines it into the kernel that calls it), or None when its options forbid it (see
+    :data:`_INLINE_SAFE_OPTIONS`; ``boundscheck`` and ``cache`` may be False/True too)."""
+    import numba
+
+    py_func = getattr(drift, "py_func", None)
+    options = getattr(drift, "targetoptions", None)
+    if py_func is None or options is None:
+        return None
+    for key, value in options.items():
+        if key in ("boundscheck", "cache") and value in (None, False, True):
+            if key == "boundscheck" and value:
+                return None
+            continue
+        if key not in _INLINE_SAFE_OPTIONS or value != _INLINE_SAFE_OPTIONS[key]:
+            return None
+    return numba.njit(inline="always")(py_func)
+
+
+class InlineOrCall:
+    """Kernels built with the inlined drift, falling back once to those that call the drift when
+    the inlined form does not compile (a numba compile error, raised before a kernel runs, so
+    nothing has been written). ``build(f)`` returns the kernels (a tuple) calling the jitted
+    ``f``, built once for all of them so that they share their compiled parts (a parallel kernel
+    and its serial twin run the same tile function); :meth:`kernel` gives one of them."""
+
+    def __init__(self, drift: Callable, build: Callable[[Callable], tuple]):
+        inline = inlined_drift(drift)
+        self._drift, self._build = drift, build
+        self._kernels = build(drift if inline is None else inline)
+        self._inlined = inline is not None
+        self._compiled: set[int] = set()  # the kernels that compiled with the inlined drift
+
+    def kernel(self, i: int) -> Callable:
+        """The i-th kernel of ``build``'s tuple, called through the fallback."""
+        return lambda *args: self._call(i, args)
+
+    def _call(self, i: int, args: tuple):
+        if not self._inlined or i in self._compiled:
+            return self._kernels[i](*args)
+        from numba.core.errors import NumbaError
+
+        try:
+            out = self._kernels[i](*args)
+        except NumbaError:  # the inlined form does not compile: the drift called, as it compiles
+            self._kernels = self._build(self._drift)
+            self._inlined = False
+            return self._kernels[i](*args)
+        self._compiled.add(i)
+        return out
+
+
+def user_em_kernel(drift: Callable, d_x: int, serial: bool = False) -> Callable:
+    """The fused window ``em(x, n_steps, t0, h, s, states, noise, n_tiles)`` for the jitted ``drift``
+    and states of ``d_x`` components.
 
     ``x`` (N, d_x) advanced in place over ``n_steps`` steps of ``h`` from ``t0``; ``s`` (d_x,) the
     additive diagonal diffusion; ``states`` (N, 4) the particles' streams (updated). The particles
@@ -114,19 +184,31 @@ def user_em_kernel(drift: Callable, serial: bool = False) -> Callable:
     (the ``user_sde`` contract: vectorised over states), so the grouping changes no number.
     ``serial=True`` gives its serial twin (the same blocks in a plain loop, the same bits), for
     windows on one thread: it never starts numba's threading layer
-    (``cpfw.threads.serial_region``).
+    (``cpfw.threads.serial_region``). The drift is inlined and d_x a compile-time constant
+    (module docstring); a step draws a row's d_x Gaussians into a buffer, then updates the row in
+    a loop of its own (the same numbers as drawing in the update, measured faster).
     """
-    got = _KERNELS.get(drift)
-    if got is not None:
-        return got[int(serial)]
+    per_d = _KERNELS.setdefault(drift, {})
+    got = per_d.get(d_x)
+    if got is None:
+        both = InlineOrCall(drift, lambda f: _em_kernels(f, d_x))
+        got = per_d[d_x] = (both.kernel(0), both.kernel(1))
+    return got[int(serial)]
+
+
+def _em_kernels(drift: Callable, D: int) -> tuple[Callable, Callable]:
+    """The parallel and serial Euler-Maruyama windows of :func:`user_em_kernel` calling the jitted
+    ``drift`` on states of ``D`` components."""
 
     @njit
     def em_tile(x, n_steps, t0, h, s, states, noise):
         """One row block's window; the drift is called on ``ROWS_PER_CALL`` rows at a time, a
-        few particles whose states stay in cache over the whole window."""
-        n, d = x.shape
+        few particles whose states stay in cache over the whole window. ``blk`` is made here
+        with D columns, so that an inlined drift sees the constant D as ``x.shape[1]``."""
+        n = x.shape[0]
         sq = np.sqrt(h)
-        blk = np.empty((ROWS_PER_CALL, d))
+        blk = np.empty((ROWS_PER_CALL, D))
+        z = np.empty(D)
         for r0 in range(0, n, ROWS_PER_CALL):
             m = min(ROWS_PER_CALL, n - r0)
             rows = blk[:m]
@@ -138,13 +220,14 @@ def user_em_kernel(drift: Callable, serial: bool = False) -> Callable:
                     for i in range(m):
                         r = r0 + i
                         s0, s1, s2, s3 = states[r, 0], states[r, 1], states[r, 2], states[r, 3]
-                        for k in range(d):
-                            z, s0, s1, s2, s3 = std_normal(s0, s1, s2, s3)
-                            rows[i, k] += a[i, k] * h + sq * (s[k] * z)
+                        for k in range(D):
+                            z[k], s0, s1, s2, s3 = std_normal(s0, s1, s2, s3)
                         states[r, 0], states[r, 1], states[r, 2], states[r, 3] = s0, s1, s2, s3
+                        for k in range(D):
+                            rows[i, k] += a[i, k] * h + sq * (s[k] * z[k])
                 else:
                     for i in range(m):
-                        for k in range(d):
+                        for k in range(D):
                             rows[i, k] += a[i, k] * h
             for i in range(m):
                 x[r0 + i] = rows[i]
@@ -170,16 +253,19 @@ def user_em_kernel(drift: Callable, serial: bool = False) -> Callable:
         for b in range(n_tiles):
             em_block(b, x, n_steps, t0, h, s, states, noise, n_tiles)
 
-    _KERNELS[drift] = (em, em_serial)
-    return _KERNELS[drift][int(serial)]
+    return em, em_serial
 
 
 _BARRIER_KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def user_barrier_kernels(drift: Callable, serial: bool = False) -> tuple[Callable, Callable]:
-    """The fused barrier windows ``(double, mixed)`` for the jitted ``drift`` (docs/performance.md#user-drift),
-    or with ``serial=True`` their serial twins (the same tiles in a plain loop, the same bits).
+def user_barrier_kernels(
+    drift: Callable, d_x: int, serial: bool = False
+) -> tuple[Callable, Callable]:
+    """The fused barrier windows ``(double, mixed)`` for the jitted ``drift`` and states of ``d_x``
+    components (docs/performance.md#user-drift), or with ``serial=True`` their serial twins (the
+    same tiles in a plain loop, the same bits). The drift is inlined, d_x a compile-time constant
+    (module docstring).
 
     Euler-Maruyama with the moving-centre barrier drift u = coef zeta(x) H^T W (c(t) - H x), the
     products with H over each row block as in Lorenz-96's kernels (``double``: two float64
@@ -198,9 +284,17 @@ def user_barrier_kernels(drift: Callable, serial: bool = False) -> tuple[Callabl
     order); with ``logw`` of N entries the Girsanov log-weight of v = u / s (``vcoef = mu s``)
     is subtracted from it.
     """
-    got = _BARRIER_KERNELS.get(drift)
-    if got is not None:
-        return got[int(serial)]
+    per_d = _BARRIER_KERNELS.setdefault(drift, {})
+    got = per_d.get(d_x)
+    if got is None:
+        four = InlineOrCall(drift, lambda f: _barrier_kernels(f, d_x))
+        got = per_d[d_x] = ((four.kernel(0), four.kernel(1)), (four.kernel(2), four.kernel(3)))
+    return got[int(serial)]
+
+
+def _barrier_kernels(drift: Callable, D: int) -> tuple[Callable, ...]:
+    """``(double, mixed, double_serial, mixed_serial)`` of :func:`user_barrier_kernels`,
+    calling the jitted ``drift`` on states of ``D`` components."""
     from ._lorenz96_numba import R_FLUSH, _barrier_force, _centre, _draws_minor, _expit
     from ._sgemm_packed import MR, gemm_packed
 
@@ -234,8 +328,11 @@ def user_barrier_kernels(drift: Callable, serial: bool = False) -> tuple[Callabl
     def double_tile(x, states, n_steps, t0, h, s, H, HT, w, c0, c1, coef, vcoef, k, p, noise, lw):
         """One row block's window, row-major: the two products with H over the block, the
         drift called once per step on the block's rows (their states at the step's start),
-        then each row's draws and update."""
-        n, d = x.shape
+        then each row's draws and update. The rows are copied into an array of D columns made
+        here, so that an inlined drift sees the constant D."""
+        xd = np.empty((x.shape[0], D))
+        xd[:] = x
+        n, d = xd.shape
         d_o = H.shape[0]
         Q = np.empty((n, d_o))
         R = np.empty((n, d_o))
@@ -243,10 +340,11 @@ def user_barrier_kernels(drift: Callable, serial: bool = False) -> tuple[Callabl
         c = np.empty(d_o)
         for j in range(n_steps):
             _centre(c, c0, c1, j / n_steps)
-            _barrier_force(x, HT, H, w, c, 1.0, k, p, Q, R, U)  # zeta H^T W (c - H x)
-            a = drift(x, t0 + j * h)
+            _barrier_force(xd, HT, H, w, c, 1.0, k, p, Q, R, U)  # zeta H^T W (c - H x)
+            a = drift(xd, t0 + j * h)
             for i in range(n):
-                step_row(i, x, a[i], U[i], states, h, s, coef, vcoef, noise, lw)
+                step_row(i, xd, a[i], U[i], states, h, s, coef, vcoef, noise, lw)
+        x[:] = xd
 
     @njit
     def double_block(
@@ -313,7 +411,7 @@ def user_barrier_kernels(drift: Callable, serial: bool = False) -> tuple[Callabl
         UT = np.empty((-(-d // MR) * MR if packed else d, n), dtype=np.float32)
         AT = np.empty((d, n))
         ZT = np.empty((d, n))
-        xr = np.empty((n, d))  # the states row-major, as the drift takes them
+        xr = np.empty((n, D))  # the states row-major, as the drift takes them (D: a constant)
         um = np.empty(n)
         J = np.empty(n)
         zeta = np.empty(n)
@@ -428,5 +526,4 @@ def user_barrier_kernels(drift: Callable, serial: bool = False) -> tuple[Callabl
                 k, p, states, noise, n_tiles, logw,
             )  # fmt: skip
 
-    _BARRIER_KERNELS[drift] = ((double, mixed), (double_serial, mixed_serial))
-    return _BARRIER_KERNELS[drift][int(serial)]
+    return double, mixed, double_serial, mixed_serial

@@ -409,8 +409,8 @@ class UserEulerMaruyama:
         from ._user_sde_numba import user_em_kernel
 
         self.model = model
-        self._em = user_em_kernel(model._drift)
-        self._em_serial = user_em_kernel(model._drift, serial=True)
+        self._em = user_em_kernel(model._drift, model.d_x)
+        self._em_serial = user_em_kernel(model._drift, model.d_x, serial=True)
         self._s = np.ascontiguousarray(np.broadcast_to(model._sigma, (model.d_x,)), dtype=float)
         self._operators: dict = {}  # prepared forms of H by (H, precision)
 
@@ -519,7 +519,7 @@ class UserEulerMaruyama:
         tiles = barrier_tiles(n)  # fixed tiles: the same numbers for any thread count
         work = out.size * J if tiles > 1 else 0
         serial = serial_region(work)  # one thread: the serial twins (the same bits)
-        double, mixed = user_barrier_kernels(m._drift, serial=serial)
+        double, mixed = user_barrier_kernels(m._drift, m.d_x, serial=serial)
         with contextlib.nullcontext() if serial else region_threads(work):
             (mixed if kind == "mixed" else double)(out, J, t0, h, s, *ops, *tail, tiles, logw)
         return (out, logw) if guided else out

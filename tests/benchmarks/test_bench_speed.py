@@ -16,7 +16,7 @@ def load(name):
 def test_bench_user_drift_runs_small(capsys):
     res = load("bench_user_drift").main(
         ["--d-x", "8", "--N", "10", "--cycles", "1", "--rounds", "1", "--no-cpf"]
-    )
+    )[8]
     assert res["built-in lorenz96"] == 1.0
     assert all(r > 0 for r in res.values()) and len(res) == 4
     assert "CPU / built-in" in capsys.readouterr().out
