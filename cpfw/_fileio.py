@@ -173,14 +173,19 @@ def write_atomic(path: str | Path, payload: bytes | Any, note: str = "") -> None
     if kind is not None:
         _write_through(path, payload, kind, note)
         return
-    tmp = path.with_name(f".{path.name[:200]}.tmp-{os.getpid()}")
+    # plain os calls: a small cell file's Path methods and the unlink of a renamed temporary
+    # file cost twice the system calls themselves (issue 23)
+    folder, name = os.path.split(os.fspath(path))
+    tmp = os.path.join(folder, f".{name[:200]}.tmp-{os.getpid()}")
+    renamed = False
     try:
         if isinstance(payload, bytes | bytearray):
-            tmp.write_bytes(payload)
+            _write_new(tmp, payload)
         else:
             with _local_write_lock():
                 payload.to_netcdf(tmp, engine="netcdf4")
         os.replace(tmp, path)
+        renamed = True
     except OSError as exc:
         if exc.errno in (errno.EACCES, errno.EPERM) and _disk_full(path.parent):
             # netCDF/HDF5 report a file it could not create on a full disk as EACCES
@@ -191,7 +196,24 @@ def write_atomic(path: str | Path, payload: bytes | Any, note: str = "") -> None
             raise storage_error(OSError(errno.ENOSPC, "no space"), path, note) from exc
         raise StorageError(f"cannot write {path} ({exc})" + (f" ({note})" if note else "")) from exc
     finally:
-        try:
-            tmp.unlink(missing_ok=True)
-        except OSError:
-            pass
+        if not renamed:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+
+
+_NEW_FILE = (
+    os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0)
+)
+
+
+def _write_new(path: str, data: bytes | bytearray) -> None:
+    """Write ``data`` to ``path`` (created or truncated), as ``Path.write_bytes`` does."""
+    fd = os.open(path, _NEW_FILE, 0o666)
+    try:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view) :]
+    finally:
+        os.close(fd)

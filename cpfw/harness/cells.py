@@ -142,16 +142,15 @@ def _observed_data(spec: Spec, model_point: tuple[int, ...], run: int):
     return observed_model(spec, name, params, lambda: np.random.default_rng(model_ss))
 
 
-def _simulated(spec: Spec, model_point: tuple[int, ...], run: int):
+def _simulated(spec: Spec, model_point: tuple[int, ...], run: int, spec_hash: str | None = None):
     """(model, (truth, y)) of a (model sweep point, run) as arrays on t_0..t_M (the numbers of
-    :func:`make_data`, without its Dataset)."""
-    import cpfw
-
+    :func:`make_data`, without its Dataset); the model is a copy of the sweep point's when its
+    build draws nothing from the stream (:func:`.model_cache.cell_model`)."""
     from ..simulate import simulate_arrays
+    from .model_cache import cell_model
 
     model_ss, sim_ss = data_streams(spec.seed, model_point, run)
-    name, params = spec.model_params(model_point)
-    model = cpfw.make_model(name, rng=np.random.default_rng(model_ss), **params)
+    model = cell_model(spec, spec_hash or spec.hash, model_point, model_ss)
     return model, simulate_arrays(model, np.random.default_rng(sim_ss))
 
 
@@ -315,7 +314,7 @@ def _run_cell(spec_json: str, key: CellKey) -> CellRecord:
             compile_time = warm_up(spec, key, model, data["y"].values, spec_hash)
             rec = CellRecord.from_dataset(observed_cell(spec, key, model, data, compile_time))
         else:
-            model, (truth, y) = _simulated(spec, key.model_point, key.run)
+            model, (truth, y) = _simulated(spec, key.model_point, key.run, spec_hash)
             compile_time = warm_up(spec, key, model, y, spec_hash)
             rec = _truth_cell(spec, key, model, truth, y, compile_time)
     except Exception:

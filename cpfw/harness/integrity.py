@@ -25,19 +25,26 @@ __all__ = ["seal", "verify", "values_digest", "file_digest", "IDENTITY_ATTRS"]
 IDENTITY_ATTRS = ("label", "run", "model_point", "filter_point", "spec_hash", "cell", "spec")
 
 
+_NAN = np.array(np.nan).tobytes()  # the canonical NaN's bytes (np.where(isnan, nan, a))
+
+
 def values_digest(values: np.ndarray) -> str:
     """SHA-256 (hex) of an array's kind, shape and values; NaN canonicalised, text by its items."""
-    a = np.asarray(values)
+    a = values if type(values) is np.ndarray else np.asarray(values)
     kind = a.dtype.kind
-    if kind in "OUS":  # text, however netCDF stores it
+    # (tobytes gives the C-order bytes of any layout, as of a contiguous copy)
+    if kind == "f":
+        a = a.astype(np.float64, copy=False)
+        if a.ndim == 0:  # a scalar without the two ufunc calls (a third of a small cell's digests)
+            data = _NAN if a.item() != a.item() else a.tobytes()
+        else:
+            data = np.where(np.isnan(a), np.nan, a).tobytes()
+    elif kind in "OUS":  # text, however netCDF stores it
         kind, data = "T", json.dumps([str(v) for v in a.ravel().tolist()]).encode("utf-8")
     elif kind in "biu":  # bools come back as int8 and vice versa: compare the integers
-        kind, data = "i", np.ascontiguousarray(a, dtype=np.int64).tobytes()
-    elif kind == "f":
-        a = np.asarray(a, dtype=np.float64)
-        data = np.ascontiguousarray(np.where(np.isnan(a), np.nan, a)).tobytes()
+        kind, data = "i", a.astype(np.int64, copy=False).tobytes()
     else:  # complex, datetimes: their bytes
-        data = np.ascontiguousarray(a).tobytes()
+        data = a.tobytes()
     h = hashlib.sha256(f"{kind}|{a.shape}|".encode())
     h.update(data)
     return h.hexdigest()

@@ -46,6 +46,13 @@ class CellVar:
             raise ValueError(f"dims {self.dims} do not match the shape {self.values.shape}")
         self.attrs = dict(attrs or {})
 
+    @classmethod
+    def _checked(cls, dims: tuple[str, ...], values: np.ndarray, attrs: dict) -> CellVar:
+        """A CellVar of parts already checked (those of another CellVar); ``attrs`` is kept."""
+        v = cls.__new__(cls)
+        v.dims, v.values, v.attrs = dims, values, attrs
+        return v
+
     @property
     def shape(self) -> tuple[int, ...]:
         return self.values.shape
@@ -65,6 +72,11 @@ class CellVar:
 
     def __repr__(self) -> str:
         return f"CellVar({self.dims}, {self.values!r})"
+
+
+def _copy(v: CellVar) -> CellVar:
+    """A CellVar of the same dims and values with its own attrs (as ``_var`` of a CellVar)."""
+    return CellVar._checked(v.dims, v.values, dict(v.attrs))
 
 
 def _var(value: Any) -> CellVar:
@@ -132,10 +144,17 @@ class CellRecord:
 
     def subset(self, names: Iterable[str]) -> CellRecord:
         """The variables ``names`` with the coordinates of their dims and every attribute."""
-        data = {n: self.data_vars[n] for n in names}
+        data = {n: _copy(self.data_vars[n]) for n in names}
         dims = {d for v in data.values() for d in v.dims}
-        coords = {c: v for c, v in self.coords.items() if c in dims}
-        return CellRecord(data, coords, self.attrs)
+        coords = {c: _copy(v) for c, v in self.coords.items() if c in dims}
+        return CellRecord._of(data, coords, dict(self.attrs))
+
+    @classmethod
+    def _of(cls, data_vars: dict, coords: dict, attrs: dict) -> CellRecord:
+        """A record of CellVars already made (kept, not copied)."""
+        rec = cls.__new__(cls)
+        rec.data_vars, rec.coords, rec.attrs = data_vars, coords, attrs
+        return rec
 
     def to_dataset(self):
         """The record as an ``xarray.Dataset`` (one construction, no per-variable merge)."""
@@ -171,10 +190,10 @@ def seal_record(rec: CellRecord) -> CellRecord:
     for target, source in ((data, rec.data_vars), (coords, rec.coords)):
         for name, v in source.items():
             d = values_digest(v.values)
-            target[name] = CellVar(v.dims, v.values, {**v.attrs, "sha256": d})
+            target[name] = CellVar._checked(v.dims, v.values, {**v.attrs, "sha256": d})
             digests[name] = d
     attrs = {**rec.attrs, "sha256": file_digest(rec.attrs, digests)}
-    return CellRecord(data, coords, attrs)
+    return CellRecord._of(data, coords, attrs)
 
 
 _INT32 = np.iinfo(np.int32)

@@ -80,11 +80,10 @@ def warm_before_workers(spec: Any, keys: list, threads: int = 1) -> float:
                     model, data = _observed_data(spec, key.model_point, key.run)
                     y = data["y"].values
                 else:
-                    import cpfw
+                    from .model_cache import cell_model
 
                     model_ss, sim_ss = data_streams(spec.seed, key.model_point, key.run)
-                    name, params = spec.model_params(key.model_point)
-                    model = cpfw.make_model(name, rng=np.random.default_rng(model_ss), **params)
+                    model = cell_model(spec, spec.hash, key.model_point, model_ss)
                     _, y = simulate_arrays(model, np.random.default_rng(sim_ss), until=2)
                 warm_up(spec, key, model, y)
         except Exception:  # noqa: BLE001 - the cell reports its own fault

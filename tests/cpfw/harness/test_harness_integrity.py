@@ -137,3 +137,19 @@ def test_a_changed_results_nc_is_refused(experiments, tmp_path):
     with pytest.raises(StorageError, match="does not match its checksum"):
         cpfw.load(exp)
     del xr
+
+
+def test_a_scalar_digest_is_that_of_the_canonical_float_bytes():
+    """values_digest's scalar path (issue 23, round 5) hashes what the array path hashes: the
+    float64 bytes with every NaN (any sign or payload) made numpy's NaN."""
+    import hashlib
+
+    from cpfw.harness.integrity import values_digest
+
+    odd = np.frombuffer(np.array(np.nan).tobytes()[:7] + b"\xff", dtype=float)[0]
+    for v in (1.5, -0.0, np.inf, np.nan, -np.nan, odd, np.float32(np.nan), np.float32(0.1)):
+        a = np.asarray(v, dtype=np.float64)
+        data = np.ascontiguousarray(np.where(np.isnan(a), np.nan, a)).tobytes()
+        expected = hashlib.sha256(b"f|()|" + data).hexdigest()
+        assert values_digest(np.asarray(v)) == values_digest(v) == expected
+    assert values_digest(np.nan) == values_digest(odd) != values_digest(1.5)

@@ -21,6 +21,7 @@ import pytest
 import xarray as xr
 
 import cpfw
+from cpfw import _fileio
 from cpfw.errors import LockedError, StorageError, StorageWarning
 from cpfw.harness import last_summary, open_cell
 from cpfw.harness.lock import LOCK_NAME, DirLock
@@ -166,7 +167,7 @@ def _failing_to_netcdf(monkeypatch, err, after):
     classic cell files' bytes (cells/.*.tmp-*), each leaving a partial temporary file."""
     calls = {"n": 0}
     real = xr.Dataset.to_netcdf
-    real_bytes = Path.write_bytes
+    real_bytes = _fileio._write_new
 
     def fail(path):
         calls["n"] += 1
@@ -180,13 +181,13 @@ def _failing_to_netcdf(monkeypatch, err, after):
         fail(path)
         return real(self, path, *args, **kwargs)
 
-    def write_bytes(self, data):
-        if self.parent.name == "cells":  # a cell file's temporary name
-            fail(self)
-        return real_bytes(self, data)
+    def write_bytes(path, data):
+        if Path(path).parent.name == "cells":  # a cell file's temporary name
+            fail(path)
+        return real_bytes(path, data)
 
     monkeypatch.setattr(xr.Dataset, "to_netcdf", to_netcdf)
-    monkeypatch.setattr(Path, "write_bytes", write_bytes)
+    monkeypatch.setattr(_fileio, "_write_new", write_bytes)
 
 
 def test_disk_full_during_a_cell_write(tmp_path, monkeypatch):
@@ -427,6 +428,7 @@ def test_stale_lock_file_of_a_dead_process_is_taken_over(done):
 
 KWARGS_PLUGIN = """
 import cpfw
+from cpfw import _fileio
 from cpfw.particle import ParticleFilter
 from cpfw.protocols import PluginSpec
 
