@@ -13,7 +13,14 @@ the mixed one, which holds the block particle-minor as the built-in does, on a r
 both give the same numbers, for any thread count.
 
 The kernel closes over the user's function, so it is compiled once per drift and process (numba
-cannot cache a closure on disk); :func:`user_em_kernel` keeps one per drift.
+cannot cache a closure on disk, nor a kernel that takes the drift as an argument: its cache key
+holds the drift's address); :func:`user_em_kernel` keeps one per drift. That compile is what a
+user waits for, so the closures avoid what makes numba slow to compile: no slice is assigned from
+an array (numba compiles a shape-mismatch message for each, seconds apiece; :func:`_put_rows`
+is a cached loop instead), and the block functions are inlined into the parallel loop
+(``inline="always"``) so that their code is not optimised and linked once more on its own. The
+Lorenz-96 barrier kernels' first call (d_x = 40, one process) went from 33 to 11 s (double) and
+from 28 to 19 s (mixed), the Euler-Maruyama window from 7 to 4.4 s.
 """
 
 from __future__ import annotations
@@ -76,6 +83,23 @@ def _minor_from_rows(A, AT):
 
 
 @njit_cached
+def _put_rows(dst, lo, src):
+    """``dst[lo:lo + len(src)] = src`` for 2-D arrays, as a loop. A slice assigned from an array
+    in a kernel makes numba compile its shape-mismatch error message (seconds each, in every
+    closure built for a user's drift); this cached helper compiles once, on disk."""
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            dst[lo + i, j] = src[i, j]
+
+
+@njit_cached
+def _put_1d(dst, lo, src):
+    """``dst[lo:lo + len(src)] = src`` for 1-D arrays, as a loop (:func:`_put_rows`)."""
+    for i in range(src.shape[0]):
+        dst[lo + i] = src[i]
+
+
+@njit_cached
 def _column_entries(col, d):
     """The rows o of D's entries by column, in order o: ``ord[ptr[m]:ptr[m + 1]]`` are the o
     with ``col[o] == m`` (a CSR index of D^T), so that D^T R can be summed column by column in
@@ -131,7 +155,8 @@ def user_em_kernel(drift: Callable, serial: bool = False) -> Callable:
             m = min(ROWS_PER_CALL, n - r0)
             rows = blk[:m]
             for i in range(m):
-                rows[i] = x[r0 + i]
+                for k in range(d):
+                    rows[i, k] = x[r0 + i, k]
             for j in range(n_steps):
                 a = drift(rows, t0 + j * h)
                 if noise:
@@ -146,10 +171,9 @@ def user_em_kernel(drift: Callable, serial: bool = False) -> Callable:
                     for i in range(m):
                         for k in range(d):
                             rows[i, k] += a[i, k] * h
-            for i in range(m):
-                x[r0 + i] = rows[i]
+            _put_rows(x, r0, rows[:m])
 
-    @njit
+    @njit(inline="always")
     def em_block(b, x, n_steps, t0, h, s, states, noise, n_tiles):
         n = x.shape[0]
         lo = b * n // n_tiles
@@ -157,8 +181,8 @@ def user_em_kernel(drift: Callable, serial: bool = False) -> Callable:
         xt = np.ascontiguousarray(x[lo:hi])
         st = np.ascontiguousarray(states[lo:hi])
         em_tile(xt, n_steps, t0, h, s, st, noise)
-        x[lo:hi] = xt
-        states[lo:hi] = st
+        _put_rows(x, lo, xt)
+        _put_rows(states, lo, st)
 
     @njit(parallel=True)
     def em(x, n_steps, t0, h, s, states, noise, n_tiles):
@@ -248,7 +272,7 @@ def user_barrier_kernels(drift: Callable, serial: bool = False) -> tuple[Callabl
             for i in range(n):
                 step_row(i, x, a[i], U[i], states, h, s, coef, vcoef, noise, lw)
 
-    @njit
+    @njit(inline="always")
     def double_block(
         b, x, n_steps, t0, h, s, H, HT, w, c0, c1, coef, vcoef, k, p, states, noise, n_tiles, logw
     ):
@@ -259,10 +283,10 @@ def user_barrier_kernels(drift: Callable, serial: bool = False) -> tuple[Callabl
         st = np.ascontiguousarray(states[lo:hi])
         lw = np.ascontiguousarray(logw[lo:hi]) if logw.size else logw
         double_tile(xt, st, n_steps, t0, h, s, H, HT, w, c0, c1, coef, vcoef, k, p, noise, lw)
-        x[lo:hi] = xt
-        states[lo:hi] = st
+        _put_rows(x, lo, xt)
+        _put_rows(states, lo, st)
         if logw.size:
-            logw[lo:hi] = lw
+            _put_1d(logw, lo, lw)
 
     @njit(parallel=True)
     def double(x, n_steps, t0, h, s, H, w, c0, c1, coef, vcoef, k, p, states, noise, n_tiles, logw):
@@ -386,7 +410,7 @@ def user_barrier_kernels(drift: Callable, serial: bool = False) -> tuple[Callabl
             for m in range(d):
                 x[i, m] = XT[m, i]
 
-    @njit
+    @njit(inline="always")
     def mixed_block(
         b, x, n_steps, t0, h, s, col, dval, E32, ET32, Ep, ETp, w, c0, c1, coef, vcoef, k, p,
         states, noise, n_tiles, logw,
@@ -401,10 +425,10 @@ def user_barrier_kernels(drift: Callable, serial: bool = False) -> tuple[Callabl
             xt, st, n_steps, t0, h, s, col, dval, E32, ET32, Ep, ETp, w, c0, c1, coef, vcoef, k,
             p, noise, lw,
         )  # fmt: skip
-        x[lo:hi] = xt
-        states[lo:hi] = st
+        _put_rows(x, lo, xt)
+        _put_rows(states, lo, st)
         if logw.size:
-            logw[lo:hi] = lw
+            _put_1d(logw, lo, lw)
 
     @njit(parallel=True)
     def mixed(
