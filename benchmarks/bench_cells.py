@@ -1,6 +1,7 @@
 """Per-cell overhead of the harness: many small cells, serial against processes against dask.
 
     python benchmarks/bench_cells.py [--cells 400] [--workers 2] [--executors serial processes dask]
+                                     [--rounds 1]
 
 The spec has ``--cells`` small cells (the default ``linear_gaussian`` model, d_x = 2, n_obs = 5,
 the bootstrap PF with N = 50), each written to its own netCDF file in a fresh output folder. Every
@@ -13,8 +14,13 @@ workers (a pool's by ``resource.getrusage`` of the ended children, dask's by the
 one CPU time bounds on an idle machine, and beside them the filtering alone (the same filter on
 the same data in this process, CPU time per cell), so that the harness's own cost per cell shows
 (docs/performance.md#per-cell-overhead). On a shared machine the wall ratio is biased by the
-other load; the CPU times are not. Targets (issue 23): processes >= 1.6x faster than serial
-on 2 cores, dask within 1.3x of processes, harness overhead per cell below the filtering time.
+other load; the CPU times are not. Two CPU bounds are printed for a parallel run: against
+serial (serial CPU over the busiest of the parent and the workers spread over the cores) and of
+the run's own work (its parent and worker CPU over that busiest share). ``--rounds R`` runs R
+rounds, each in a fresh Python process (as a ``cpfw run`` starts), one after the other, and
+prints every figure's min and median over them. Targets (issue 23): processes >= 1.6x faster
+than serial on 2 cores, dask within 1.3x of processes, harness overhead per cell below the
+filtering time.
 """
 
 from __future__ import annotations
@@ -24,6 +30,8 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import json  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -92,7 +100,11 @@ def main(argv: list[str] | None = None) -> dict:
         "--executors", nargs="+", default=["serial", "processes", "dask"],
         choices=["serial", "processes", "dask"],
     )  # fmt: skip
+    ap.add_argument("--rounds", type=int, default=1, help="rounds, each in a fresh process")
+    ap.add_argument("--json", help=argparse.SUPPRESS)  # a round's figures, for --rounds
     args = ap.parse_args(argv)
+    if args.rounds > 1:
+        return rounds(args)
     got: dict[str, dict[str, float]] = {}
     load_before = benchutil.load_average()
     # processes first: a process in which a filter already ran (numba's threading layer up)
@@ -168,7 +180,71 @@ def main(argv: list[str] | None = None) -> dict:
         "targets: processes >= 1.6x serial on 2 cores; dask / processes <= 1.3; harness "
         "overhead a cell < filtering"
     )
-    return {"times": got, "filtering_cpu": filt, "load": (load_before, load_after)}
+    res = {
+        "times": got,
+        "filtering_cpu": filt,
+        "load": (load_before, load_after),
+        "cells": n,
+        "workers": args.workers,
+        "startup": startup if "processes" in got else None,
+        "method": method,
+    }
+    if args.json:
+        Path(args.json).write_text(json.dumps(res))
+    return res
+
+
+def figures(res: dict) -> dict[str, float]:
+    """One round's figures by name: per cell (ms) wall and CPU, bounds and ratios."""
+    n, w, t = res["cells"], res["workers"], res["times"]
+    out: dict[str, float] = {"filtering CPU ms/cell": 1e3 * res["filtering_cpu"]}
+    serial = t.get("serial")
+    for name, x in t.items():
+        out[f"{name} wall s"] = x["wall"]
+        out[f"{name} parent CPU ms/cell"] = 1e3 * x["parent"] / n
+        if name != "serial":
+            out[f"{name} worker CPU ms/cell"] = 1e3 * x["workers"] / n
+            busiest = max(x["parent"], x["workers"] / w)
+            out[f"{name} CPU bound, own work"] = (x["parent"] + x["workers"]) / busiest
+            if serial:
+                out[f"{name} CPU bound vs serial"] = serial["parent"] / busiest
+                out[f"{name} wall vs serial"] = serial["wall"] / x["wall"]
+    if serial:
+        harness = 1e3 * serial["parent"] / n - out["filtering CPU ms/cell"]
+        out["serial harness CPU ms/cell"] = harness
+        out["serial harness / filtering"] = harness / out["filtering CPU ms/cell"]
+    if "processes" in t and "dask" in t:
+        p, d = t["processes"], t["dask"]
+        out["dask / processes, wall"] = d["wall"] / p["wall"]
+        out["dask / processes, CPU"] = max(d["parent"], d["workers"] / w) / max(
+            p["parent"], p["workers"] / w
+        )
+    return out
+
+
+def rounds(args) -> dict:
+    """``args.rounds`` rounds of this benchmark, each in a fresh process, one after the other;
+    prints the min and median of every figure."""
+    import tempfile
+
+    results = []
+    with tempfile.TemporaryDirectory(prefix="cpfw-bench-cells-rounds-") as tmp:
+        for r in range(args.rounds):
+            path = Path(tmp) / f"round{r}.json"
+            cmd = [sys.executable, __file__, "--cells", str(args.cells), "--workers",
+                   str(args.workers), "--executors", *args.executors, "--json", str(path)]  # fmt: skip
+            print(f"--- round {r + 1} of {args.rounds}", flush=True)
+            subprocess.run(cmd, check=True)
+            results.append(json.loads(path.read_text()))
+    table = [figures(res) for res in results]
+    print(f"=== {args.rounds} rounds, each in a fresh process ({benchutil.cpu_name()}); load "
+          "average (1, 5, 15 min) before -> after each: "
+          + "; ".join(f"{a} -> {b}" for a, b in (res["load"] for res in results)))  # fmt: skip
+    print(f"{'figure':>40} {'min':>8} {'median':>8}")
+    for name in table[0]:
+        vals = [f[name] for f in table if name in f]
+        print(f"{name:>40} {min(vals):8.2f} {float(np.median(vals)):8.2f}")
+    return {"rounds": results, "figures": table}
 
 
 if __name__ == "__main__":

@@ -42,17 +42,17 @@ def simulate_arrays(
     truth = np.empty((M + 1, model.d_x))
     y = np.full((M + 1, model.d_y), np.nan)
     x = np.asarray(model.initial_truth(gen), dtype=float).reshape(1, model.d_x)
-    if not np.all(np.isfinite(x)):
+    if not np.isfinite(x).all():
         raise _diverged(model, "the initial truth", t, 0)
     truth[0] = x[0]
     with np.errstate(over="ignore", invalid="ignore"):
         for n in range(1, M + 1 if until is None else min(M, int(until)) + 1):
             x = k.propagate(x, t[n - 1], t[n], gen)
-            if not np.all(np.isfinite(x)):
+            if not np.isfinite(x).all():
                 raise _diverged(model, "the truth", t, n)
             truth[n] = x[0]
             y[n] = model.sample_obs(x, gen)[0]
-            if not np.all(np.isfinite(y[n])):
+            if not np.isfinite(y[n]).all():
                 raise _diverged(model, "the observation", t, n)
     return truth, y
 

@@ -214,9 +214,11 @@ def _nonfinite_reason(mean: np.ndarray, times: np.ndarray, failed: Any, nmse: fl
 def _divergence(spec: Spec, model, y: np.ndarray, truth: np.ndarray | None, mean) -> str:
     """Why finite estimates ``mean`` (M, d_x) diverged (:mod:`cpfw.harness.divergence`), "" when
     they did not; ``y`` the observations and ``truth`` the simulated truth (None: observed data)."""
-    from .divergence import divergence_reason, sane_bound
+    from .divergence import DIVERGENCE_FACTOR, divergence_reason, sane_bound
 
     user = spec.output.get("divergence_bound")
+    if user is None and np.abs(mean).max(initial=0.0) <= DIVERGENCE_FACTOR:
+        return ""  # within every default bound (B >= 1000): no need to compute this one
     bound = sane_bound(model, y, truth, user)
     return divergence_reason(mean, model.times[1:], bound, user is not None)
 

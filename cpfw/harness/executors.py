@@ -387,7 +387,11 @@ def run_cells(
 #: worker in groups of up to :data:`BATCH_CELLS` (one round trip each instead of one a cell);
 #: bigger cells go one by one.
 SMALL_CELL_COST = 20_000.0
-BATCH_CELLS = 8
+#: Most small cells to a task (with at least eight tasks a worker). 32 rather than 8 (issue 23,
+#: round 5): a dask task costs the scheduler and the client several times a pool's round trip,
+#: and 400 small cells on 2 dask workers took 2.4-2.9 ms of the calling process's CPU a cell in
+#: 16 tasks against 3.6 ms in 50.
+BATCH_CELLS = 32
 
 
 def cell_batches(spec_json: str, keys: Sequence[CellKey], workers: int) -> list[list[CellKey]]:
@@ -395,8 +399,9 @@ def cell_batches(spec_json: str, keys: Sequence[CellKey], workers: int) -> list[
 
     Consecutive small cells are grouped, at most :data:`BATCH_CELLS` to a task and with at
     least eight tasks a worker (so no worker idles long at the end); a big cell is a task alone.
-    A task's round trip (pickling, queues, the pool's threads) costs about 1 ms of CPU, a tenth
-    of a small cell (docs/performance.md#per-cell-overhead). The grouping changes no number."""
+    A task's round trip (pickling, queues, the pool's threads) costs about 1 ms of CPU on a
+    process pool and more on dask (docs/performance.md#per-cell-overhead). The grouping
+    changes no number."""
     spec = _spec(spec_json)
     size = max(1, min(BATCH_CELLS, len(keys) // (8 * max(1, int(workers)))))
     batches: list[list[CellKey]] = []

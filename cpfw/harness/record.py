@@ -226,6 +226,18 @@ def _attr(value: Any) -> Any:
     return None
 
 
+def _attrs(attrs: Mapping[str, Any]) -> dict[str, Any] | None:
+    """``attrs`` as the classic writer stores them (:func:`_attr`), or None if one cannot be."""
+    out = {}
+    for k, v in attrs.items():
+        # the common values first: hex digests and other ASCII text, float64 scalars
+        a = v if type(v) is str and v.isascii() else _attr(v)
+        if a is None:
+            return None
+        out[k] = a
+    return out
+
+
 def _chars(values: np.ndarray) -> tuple[np.ndarray, int]:
     """Text as xarray writes it to a classic file: UTF-8 bytes as a char array (..., n)."""
     encoded = [str(s).encode("utf-8") for s in np.asarray(values).ravel().tolist()]
@@ -243,17 +255,17 @@ def record_bytes(rec: CellRecord) -> bytes | None:
     (:func:`classic_bytes`): scipy's pure-Python writer cost about 2.4 ms of a small cell's
     15 ms (issue 23).
     """
-    attrs = {k: _attr(v) for k, v in rec.attrs.items()}
-    if any(v is None for v in attrs.values()):
+    attrs = _attrs(rec.attrs)
+    if attrs is None:
         return None
     variables = rec.variables()
     sizes = rec.sizes
     planned = []
     for name, v in variables.items():
-        vattrs = {k: _attr(a) for k, a in v.attrs.items()}
-        if any(a is None for a in vattrs.values()) or "_FillValue" in vattrs:
+        vattrs = _attrs(v.attrs)
+        if vattrs is None or "_FillValue" in vattrs:
             return None
-        if v.dtype.kind in "OUS":
+        if v.values.dtype.kind in "OUS":
             if any(not isinstance(s, str) for s in v.values.ravel().tolist()):
                 return None
             chars, n = _chars(v.values)
@@ -293,6 +305,17 @@ def _name_bytes(name: str) -> bytes:
     return _INT.pack(len(b)) + b + b"\x00" * (-len(b) % 4)
 
 
+@functools.lru_cache(maxsize=4096)
+def _var_head(name: str, dim_ids: tuple[int, ...]) -> bytes:
+    """A variable's name, rank and dimension ids."""
+    return b"".join([_name_bytes(name), _INT.pack(len(dim_ids)), *map(_INT.pack, dim_ids)])
+
+
+@functools.lru_cache(maxsize=64)
+def _big_endian(dtype: np.dtype) -> np.dtype:
+    return dtype.newbyteorder(">")
+
+
 _SCALAR = {  # numpy scalar type -> (netCDF type tag, big-endian struct of one value)
     np.float64: (_NC_TYPE["d", 8], struct.Struct(">d")),
     np.int32: (_NC_TYPE["i", 4], _INT),
@@ -322,7 +345,11 @@ def _att_list(attrs: Mapping[str, Any]) -> bytes:
         return _ABSENT
     parts = [b"\x00\x00\x00\x0c", _INT.pack(len(attrs))]
     for k, a in attrs.items():
-        parts += [_name_bytes(k), _att_bytes(a)]
+        parts.append(_name_bytes(k))
+        if type(a) is str and a and len(a) % 4 == 0:  # a hex digest: no padding, no NUL
+            parts += [_NC_TYPE["c", 1], _INT.pack(len(a)), a.encode("ascii")]
+        else:
+            parts.append(_att_bytes(a))
     return b"".join(parts)
 
 
@@ -353,15 +380,22 @@ def classic_bytes(
     metas, datas, vsizes = [], [], []
     for i in order:
         name, dims, values, vattrs = planned[i]
-        char = values.dtype.char
-        data = values.astype(values.dtype.newbyteorder(">"), copy=False).tobytes()
-        vsize = len(data) + (-len(data) % 4)
-        datas.append(data + _PAD.get(char, b"") * (vsize - len(data)))
+        dtype = values.dtype
+        data = values.astype(_big_endian(dtype), copy=False).tobytes()
+        pad = -len(data) % 4
+        vsize = len(data) + pad
+        datas.append(data + _PAD.get(dtype.char, b"") * pad if pad else data)
         vsizes.append(vsize)
-        meta = [_name_bytes(name), _INT.pack(len(dims))]
-        meta += [_INT.pack(dim_ids[d]) for d in dims]
-        meta += [_att_list(vattrs), _NC_TYPE[char, values.dtype.itemsize], _INT.pack(vsize)]
-        metas.append(b"".join(meta))
+        metas.append(
+            b"".join(
+                (
+                    _var_head(name, tuple(dim_ids[d] for d in dims)),
+                    _att_list(vattrs),
+                    _NC_TYPE[dtype.char, dtype.itemsize],
+                    _INT.pack(vsize),
+                )
+            )
+        )
     begin = sum(map(len, head)) + sum(len(m) + 8 for m in metas)
     for meta, vsize in zip(metas, vsizes, strict=True):
         head += [meta, begin.to_bytes(8, "big")]

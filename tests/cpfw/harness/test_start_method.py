@@ -224,7 +224,7 @@ def test_small_cells_go_to_workers_in_batches_and_big_ones_alone():
     )
     keys = sorted(cell_keys(spec), key=lambda k: -cell_cost(spec, k))
     assert cell_cost(spec, keys[0]) > SMALL_CELL_COST >= cell_cost(spec, keys[-1])
-    for workers, size in ((2, 7), (1, BATCH_CELLS), (8, 1)):  # 120 cells: 120 // (8 workers)
+    for workers, size in ((2, 7), (1, min(15, BATCH_CELLS)), (8, 1)):  # 120 // (8 workers)
         batches = cell_batches(spec.to_json(), keys, workers)
         assert [k for b in batches for k in b] == keys  # every cell once, in its order
         assert all(len(b) == 1 for b in batches if b[0].label == "big")
