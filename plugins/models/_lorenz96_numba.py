@@ -54,7 +54,8 @@ def l96_drift_numba(x, F):
     out = np.empty_like(x)
     buf = np.empty(d + 3)
     for i in range(n):
-        buf[2 : d + 2] = x[i]
+        for k in range(d):
+            buf[k + 2] = x[i, k]
         _fill_halo(buf, d)
         for k in range(d):
             out[i, k] = buf[k + 1] * (buf[k + 3] - buf[k]) - buf[k + 2] + F
@@ -67,7 +68,8 @@ def _em_particle(x, states, i, n_steps, h, F, sq, noise):
     d = x.shape[1]
     buf = np.empty(d + 3)
     a = np.empty(d)
-    buf[2 : d + 2] = x[i]
+    for k in range(d):  # loops, not slices assigned from arrays: numba compiles those slowly
+        buf[k + 2] = x[i, k]
     s0, s1, s2, s3 = states[i, 0], states[i, 1], states[i, 2], states[i, 3]
     for _ in range(n_steps):
         _fill_halo(buf, d)
@@ -80,7 +82,8 @@ def _em_particle(x, states, i, n_steps, h, F, sq, noise):
         else:
             for k in range(d):
                 buf[k + 2] += h * a[k]
-    x[i] = buf[2 : d + 2]
+    for k in range(d):
+        x[i, k] = buf[k + 2]
     states[i, 0], states[i, 1], states[i, 2], states[i, 3] = s0, s1, s2, s3
 
 
@@ -515,7 +518,8 @@ def _csr_particle(x, states, i, n_steps, h, F, sq, indptr, indices, data, w, c0,
     buf = np.empty(d + 3)
     u = np.empty(d)
     r = np.empty(d_o)
-    buf[2 : d + 2] = x[i]
+    for k in range(d):  # loops, not slices assigned from arrays: numba compiles those slowly
+        buf[k + 2] = x[i, k]
     s0, s1, s2, s3 = states[i, 0], states[i, 1], states[i, 2], states[i, 3]
     for j in range(n_steps):
         s = j / n_steps
@@ -543,7 +547,8 @@ def _csr_particle(x, states, i, n_steps, h, F, sq, indptr, indices, data, w, c0,
         else:
             for m in range(d):
                 buf[m + 2] += h * u[m]
-    x[i] = buf[2 : d + 2]
+    for k in range(d):
+        x[i, k] = buf[k + 2]
     states[i, 0], states[i, 1], states[i, 2], states[i, 3] = s0, s1, s2, s3
 
 
@@ -600,7 +605,8 @@ def _rk4_particle(x, states, i, n_steps, h, F, sigma, noise):
             for m in range(d):
                 z, s0, s1, s2, s3 = std_normal(s0, s1, s2, s3)
                 W[m] = sqh * (sigma * z)
-        buf[2 : d + 2] = X
+        for m in range(d):
+            buf[m + 2] = X[m]
         _rk4_stage(buf, d, F, h, W, k)
         for m in range(d):
             acc[m] = k[m]
@@ -617,7 +623,8 @@ def _rk4_particle(x, states, i, n_steps, h, F, sigma, noise):
         for m in range(d):
             acc[m] += k[m]
             X[m] += acc[m] / 6.0
-    x[i] = X
+    for m in range(d):
+        x[i, m] = X[m]
     states[i, 0], states[i, 1], states[i, 2], states[i, 3] = s0, s1, s2, s3
 
 
