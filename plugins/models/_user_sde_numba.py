@@ -23,7 +23,14 @@ numbers. A drift with options that inlining would drop (``fastmath``, ``parallel
 (:class:`InlineOrCall`).
 
 The kernels close over the user's function, so they are compiled once per drift, d_x and process
-(numba cannot cache a closure on disk); :func:`user_em_kernel` keeps one per drift and d_x.
+(numba cannot cache a closure on disk, nor a kernel that takes the drift as an argument: its
+cache key holds the drift's address); :func:`user_em_kernel` keeps one per drift and d_x. That
+compile is what a user waits for, so the closures avoid what makes numba slow to compile: no slice
+is assigned from an array (numba compiles a shape-mismatch message for each, seconds apiece;
+:func:`_put_rows` is a cached loop instead), and the block functions are inlined into the
+parallel loop (``inline="always"``) so that their code is not optimised and linked once more on
+its own. The Lorenz-96 barrier kernels' first call (d_x = 40, one process) went from 33 to 11 s
+(double) and from 28 to 19 s (mixed), the Euler-Maruyama window from 7 to 4.4 s.
 """
 
 from __future__ import annotations
@@ -83,6 +90,23 @@ def _minor_from_rows(A, AT):
     for i in range(n8, n):
         for m in range(d):
             AT[m, i] = A[i, m]
+
+
+@njit_cached
+def _put_rows(dst, lo, src):
+    """``dst[lo:lo + len(src)] = src`` for 2-D arrays, as a loop. A slice assigned from an array
+    in a kernel makes numba compile its shape-mismatch error message (seconds each, in every
+    closure built for a user's drift); this cached helper compiles once, on disk."""
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            dst[lo + i, j] = src[i, j]
+
+
+@njit_cached
+def _put_1d(dst, lo, src):
+    """``dst[lo:lo + len(src)] = src`` for 1-D arrays, as a loop (:func:`_put_rows`)."""
+    for i in range(src.shape[0]):
+        dst[lo + i] = src[i]
 
 
 @njit_cached
@@ -213,7 +237,8 @@ def _em_kernels(drift: Callable, D: int) -> tuple[Callable, Callable]:
             m = min(ROWS_PER_CALL, n - r0)
             rows = blk[:m]
             for i in range(m):
-                rows[i] = x[r0 + i]
+                for k in range(D):
+                    rows[i, k] = x[r0 + i, k]
             for j in range(n_steps):
                 a = drift(rows, t0 + j * h)
                 if noise:
@@ -229,10 +254,9 @@ def _em_kernels(drift: Callable, D: int) -> tuple[Callable, Callable]:
                     for i in range(m):
                         for k in range(D):
                             rows[i, k] += a[i, k] * h
-            for i in range(m):
-                x[r0 + i] = rows[i]
+            _put_rows(x, r0, rows[:m])
 
-    @njit
+    @njit(inline="always")
     def em_block(b, x, n_steps, t0, h, s, states, noise, n_tiles):
         n = x.shape[0]
         lo = b * n // n_tiles
@@ -240,8 +264,8 @@ def _em_kernels(drift: Callable, D: int) -> tuple[Callable, Callable]:
         xt = np.ascontiguousarray(x[lo:hi])
         st = np.ascontiguousarray(states[lo:hi])
         em_tile(xt, n_steps, t0, h, s, st, noise)
-        x[lo:hi] = xt
-        states[lo:hi] = st
+        _put_rows(x, lo, xt)
+        _put_rows(states, lo, st)
 
     @njit(parallel=True)
     def em(x, n_steps, t0, h, s, states, noise, n_tiles):
@@ -331,7 +355,7 @@ def _barrier_kernels(drift: Callable, D: int) -> tuple[Callable, ...]:
         then each row's draws and update. The rows are copied into an array of D columns made
         here, so that an inlined drift sees the constant D."""
         xd = np.empty((x.shape[0], D))
-        xd[:] = x
+        _put_rows(xd, 0, x)
         n, d = xd.shape
         d_o = H.shape[0]
         Q = np.empty((n, d_o))
@@ -344,9 +368,9 @@ def _barrier_kernels(drift: Callable, D: int) -> tuple[Callable, ...]:
             a = drift(xd, t0 + j * h)
             for i in range(n):
                 step_row(i, xd, a[i], U[i], states, h, s, coef, vcoef, noise, lw)
-        x[:] = xd
+        _put_rows(x, 0, xd)
 
-    @njit
+    @njit(inline="always")
     def double_block(
         b, x, n_steps, t0, h, s, H, HT, w, c0, c1, coef, vcoef, k, p, states, noise, n_tiles, logw
     ):
@@ -357,10 +381,10 @@ def _barrier_kernels(drift: Callable, D: int) -> tuple[Callable, ...]:
         st = np.ascontiguousarray(states[lo:hi])
         lw = np.ascontiguousarray(logw[lo:hi]) if logw.size else logw
         double_tile(xt, st, n_steps, t0, h, s, H, HT, w, c0, c1, coef, vcoef, k, p, noise, lw)
-        x[lo:hi] = xt
-        states[lo:hi] = st
+        _put_rows(x, lo, xt)
+        _put_rows(states, lo, st)
         if logw.size:
-            logw[lo:hi] = lw
+            _put_1d(logw, lo, lw)
 
     @njit(parallel=True)
     def double(x, n_steps, t0, h, s, H, w, c0, c1, coef, vcoef, k, p, states, noise, n_tiles, logw):
@@ -484,7 +508,7 @@ def _barrier_kernels(drift: Callable, D: int) -> tuple[Callable, ...]:
             for m in range(d):
                 x[i, m] = XT[m, i]
 
-    @njit
+    @njit(inline="always")
     def mixed_block(
         b, x, n_steps, t0, h, s, col, dval, E32, ET32, Ep, ETp, w, c0, c1, coef, vcoef, k, p,
         states, noise, n_tiles, logw,
@@ -499,10 +523,10 @@ def _barrier_kernels(drift: Callable, D: int) -> tuple[Callable, ...]:
             xt, st, n_steps, t0, h, s, col, dval, E32, ET32, Ep, ETp, w, c0, c1, coef, vcoef, k,
             p, noise, lw,
         )  # fmt: skip
-        x[lo:hi] = xt
-        states[lo:hi] = st
+        _put_rows(x, lo, xt)
+        _put_rows(states, lo, st)
         if logw.size:
-            logw[lo:hi] = lw
+            _put_1d(logw, lo, lw)
 
     @njit(parallel=True)
     def mixed(
