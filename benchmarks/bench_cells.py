@@ -70,13 +70,46 @@ def filtering_cpu(n: int = 200) -> float:
     return (time.process_time() - c) / n
 
 
+class InCell:
+    """CPU seconds of the filters' own runs inside the cells of this process: their
+    ``batch_records`` less the calibration scores read at each step (``ScoreCollector``)."""
+
+    def __enter__(self) -> InCell:
+        from cpfw.filtering import FilterBase
+        from cpfw.scores import ScoreCollector
+
+        self.filtering = self.scoring = 0.0
+        self._saved = [(FilterBase, "batch_records"), (ScoreCollector, "__call__")]
+        self._saved = [(c, n, getattr(c, n)) for c, n in self._saved]
+        for cls, name, real in self._saved:
+            setattr(
+                cls, name, self._timed(real, "filtering" if name == "batch_records" else "scoring")
+            )
+        return self
+
+    def _timed(self, real, slot: str):
+        def timed(*args, **kwargs):
+            t0 = time.process_time()
+            try:
+                return real(*args, **kwargs)
+            finally:
+                setattr(self, slot, getattr(self, slot) + time.process_time() - t0)
+
+        return timed
+
+    def __exit__(self, *exc) -> None:
+        for cls, name, real in self._saved:
+            setattr(cls, name, real)
+        self.filtering -= self.scoring  # the scores run inside batch_records' step callback
+
+
 def run(executor: str, cells: int, workers: int, root: Path, client=None) -> dict[str, float]:
     """Seconds of one compare() into a fresh folder: ``wall``, ``parent`` CPU, ``workers`` CPU
     (pool workers: their rusage once the pool is shut down; dask workers: their process_time,
     asked before and after)."""
     out = root / f"{executor}-{time.monotonic_ns()}"
     before = client.run(time.process_time) if client is not None else None
-    with benchutil.Clock() as clock:
+    with benchutil.Clock() as clock, InCell() as in_cell:
         cpfw.compare(
             spec(cells),
             out=out,
@@ -89,7 +122,10 @@ def run(executor: str, cells: int, workers: int, root: Path, client=None) -> dic
         worker_cpu = sum(after[w] - before[w] for w in after)
     else:
         worker_cpu = clock.children
-    return {"wall": clock.wall, "parent": clock.cpu, "workers": worker_cpu}
+    times = {"wall": clock.wall, "parent": clock.cpu, "workers": worker_cpu}
+    if executor == "serial":
+        times["in_cell_filtering"] = in_cell.filtering
+    return times
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -157,6 +193,14 @@ def main(argv: list[str] | None = None) -> dict:
             f"{1e3 * filt:.2f} ms of it filtering, so the harness costs "
             f"{1e3 * (per_cell - filt):.2f} ms a cell"
         )
+    if "serial" in got:
+        own = got["serial"]["in_cell_filtering"] / n
+        per_cell = got["serial"]["parent"] / n
+        print(
+            f"serial, the filter's own run inside each cell (batch_records less the scores): "
+            f"{1e3 * own:.2f} ms CPU a cell, so the harness costs {1e3 * (per_cell - own):.2f} "
+            f"ms a cell besides it ({(per_cell - own) / own:.2f}x)"
+        )
     if "processes" in got:
         steady = (got["processes"]["workers"] - startup["workers"]) / (n - args.workers)
         print(
@@ -213,6 +257,9 @@ def figures(res: dict) -> dict[str, float]:
         harness = 1e3 * serial["parent"] / n - out["filtering CPU ms/cell"]
         out["serial harness CPU ms/cell"] = harness
         out["serial harness / filtering"] = harness / out["filtering CPU ms/cell"]
+        own = 1e3 * serial["in_cell_filtering"] / n
+        out["in-cell filtering CPU ms/cell"] = own
+        out["serial harness / in-cell filtering"] = (1e3 * serial["parent"] / n - own) / own
     if "processes" in t and "dask" in t:
         p, d = t["processes"], t["dask"]
         out["dask / processes, wall"] = d["wall"] / p["wall"]
