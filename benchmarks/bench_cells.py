@@ -117,12 +117,16 @@ def run(executor: str, cells: int, workers: int, root: Path, client=None) -> dic
             max_workers=workers,
             quiet=True,
         )
+    each = None
     if client is not None:
         after = client.run(time.process_time)
-        worker_cpu = sum(after[w] - before[w] for w in after)
+        each = sorted(after[w] - before[w] for w in after)
+        worker_cpu = sum(each)
     else:
         worker_cpu = clock.children
     times = {"wall": clock.wall, "parent": clock.cpu, "workers": worker_cpu}
+    if each is not None:
+        times["each_worker"] = each
     if executor == "serial":
         times["in_cell_filtering"] = in_cell.filtering
     return times
@@ -210,6 +214,9 @@ def main(argv: list[str] | None = None) -> dict:
             f"{startup['workers']:.2f} s of worker CPU; past it "
             f"a cell costs {1e3 * steady:.2f} ms of worker CPU"
         )
+    if "dask" in got:
+        each = ", ".join(f"{1e3 * c / n:.2f}" for c in got["dask"]["each_worker"])
+        print(f"dask: each worker's CPU, ms a cell of the run: {each}")
     if "processes" in got and "dask" in got:
         busy = {
             e: max(got[e]["parent"], got[e]["workers"] / args.workers)
