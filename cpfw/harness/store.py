@@ -31,6 +31,7 @@ from .._version import __version__
 from ..errors import CpfwError, ParameterError, StorageError
 from ..results import cf_attrs
 from .cells import CellKey
+from .classic_header import header_problem
 from .filter_coords import filter_coords
 from .integrity import seal, verify
 from .observed import PREDICTIVE, PREDICTIVE_TIME, add_predictive, data_attrs
@@ -230,10 +231,14 @@ def read_cell(path: Path, spec: Spec, key: CellKey) -> tuple[xr.Dataset | None, 
     """The metrics of the cell file ``path`` if it can be trusted as cell ``key`` of ``spec``.
 
     Returns ``(metrics, "")``, or ``(None, reason)`` when the file does not open (truncated,
-    empty, corrupt), lacks a metric, records another cell key or spec hash (a file copied from
-    another cell or another experiment), or its values do not match its checksums
-    (:mod:`.integrity`: a flipped bit, an edit). Every variable is read to check it.
+    empty, corrupt, a classic header whose counts do not fit the file: :mod:`.classic_header`),
+    lacks a metric, records another cell key or spec hash (a file copied from another cell or
+    another experiment), or its values do not match its checksums (:mod:`.integrity`: a
+    flipped bit, an edit). Every variable is read to check it.
     """
+    damaged_header = header_problem(path)  # before libnetcdf, which can take a minute on it
+    if damaged_header:
+        return None, f"its netCDF header is damaged ({damaged_header})"
     try:
         with xr.open_dataset(path, engine="netcdf4") as ds:
             attrs = dict(ds.attrs)

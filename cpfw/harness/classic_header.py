@@ -1,0 +1,146 @@
+"""A classic netCDF file's header checked against the file's length before libnetcdf reads it.
+
+A classic (CDF-1) or 64-bit-offset (CDF-2) netCDF file opens with a header of counts, names,
+attributes and each variable's size and offset (the format's specification, "The NetCDF
+Classic Format"). A bit flipped in one of those counts can make the netCDF library spend a
+minute before it gives up on the file; :func:`header_problem` walks the header in Python and
+names the first count, length, type or offset that cannot fit the file, in microseconds.
+:func:`~.store.read_cell` (resume, ``load_estimates``, ``open_cell``) refuses such a file at
+once. What the header check lets through, the checksums catch (:mod:`.integrity`).
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from pathlib import Path
+
+__all__ = ["header_problem"]
+
+#: bytes of a file read for its header (cell files' headers are a few KB)
+HEAD_BYTES = 1 << 20
+
+_I4 = struct.Struct(">i")
+_U4 = struct.Struct(">I")
+_I8 = struct.Struct(">q")
+_SIZES = {1: 1, 2: 1, 3: 2, 4: 4, 5: 4, 6: 8}  # NC_BYTE, CHAR, SHORT, INT, FLOAT, DOUBLE
+_DIM, _VAR, _ATT = 10, 11, 12
+
+
+class _Bad(Exception):
+    pass
+
+
+class _Unchecked(Exception):
+    """The header runs past the bytes read (a file with a header above :data:`HEAD_BYTES`)."""
+
+
+def header_problem(path: str | Path) -> str:
+    """'' when the classic netCDF header of the file ``path`` fits the file, else what does not.
+
+    Files that are not classic netCDF (netCDF4/HDF5) give '' untouched: their checks are the
+    HDF5 library's; so does a file that cannot be opened (its reader says why). Every count,
+    name and attribute length must lie within the file, every type tag must be one of the six
+    classic types, every dimension id must exist, and every variable's data (offset + size)
+    must end within the file.
+    """
+    try:
+        with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            data = f.read(HEAD_BYTES)
+    except OSError:
+        return ""
+    return bytes_problem(data, size)
+
+
+def bytes_problem(data: bytes, size: int | None = None) -> str:
+    """:func:`header_problem` of a file's first bytes ``data`` (the whole file, or its first
+    :data:`HEAD_BYTES`) when the file has ``size`` bytes (default ``len(data)``)."""
+    if data[:3] != b"CDF" or data[3:4] not in (b"\x01", b"\x02"):
+        return ""
+    n = len(data) if size is None else size
+    off_size = 4 if data[3] == 1 else 8
+    pos = 8  # magic, numrecs
+
+    def i4() -> int:
+        nonlocal pos
+        if pos + 4 > n:
+            raise _Bad(f"the header ends past the file's {n} bytes")
+        if pos + 4 > len(data):
+            raise _Unchecked
+        (v,) = _I4.unpack_from(data, pos)
+        pos += 4
+        return v
+
+    def count(what: str, item: int) -> int:
+        v = i4()
+        if v < 0 or pos + v * item > n:
+            raise _Bad(f"its {what} count {v} at byte {pos - 4} cannot fit the file")
+        return v
+
+    def name(what: str) -> None:
+        nonlocal pos
+        size = count(f"{what} name length", 1)
+        pos += size + (-size % 4)
+
+    def attributes(where: str) -> None:
+        nonlocal pos
+        tag = i4()
+        k = count(f"{where} attribute", 12)
+        if tag == 0 and k == 0:
+            return
+        if tag != _ATT:
+            raise _Bad(f"a {where} attribute list has the tag {tag} at byte {pos - 8}")
+        for _ in range(k):
+            name(f"{where} attribute")
+            t = i4()
+            if t not in _SIZES:
+                raise _Bad(f"a {where} attribute has the type {t} at byte {pos - 4}")
+            m = count(f"{where} attribute value", _SIZES[t])
+            size = m * _SIZES[t]
+            pos += size + (-size % 4)
+
+    try:
+        tag = i4()
+        n_dims = count("dimension", 8)
+        if not (tag == 0 and n_dims == 0) and tag != _DIM:
+            raise _Bad(f"the dimension list has the tag {tag} at byte 8")
+        for _ in range(n_dims):
+            name("dimension")
+            if i4() < 0:
+                raise _Bad(f"a dimension length at byte {pos - 4} is negative")
+        attributes("global")
+        tag = i4()
+        n_vars = count("variable", 16)
+        if not (tag == 0 and n_vars == 0) and tag != _VAR:
+            raise _Bad(f"the variable list has the tag {tag} at byte {pos - 8}")
+        for _ in range(n_vars):
+            name("variable")
+            rank = count("dimension id", 4)
+            for _ in range(rank):
+                d = i4()
+                if not 0 <= d < n_dims:
+                    raise _Bad(f"a variable's dimension id {d} at byte {pos - 4} does not exist")
+            attributes("variable")
+            t = i4()
+            if t not in _SIZES:
+                raise _Bad(f"a variable has the type {t} at byte {pos - 4}")
+            i4()
+            (vsize,) = _U4.unpack_from(data, pos - 4)  # 2**32 - 1: a variable above 4 GiB
+            if off_size == 4:
+                begin = i4()
+            else:
+                if pos + 8 > n:
+                    raise _Bad(f"the header ends past the file's {n} bytes")
+                if pos + 8 > len(data):
+                    raise _Unchecked
+                (begin,) = _I8.unpack_from(data, pos)
+                pos += 8
+            end = begin + (0 if vsize == 0xFFFFFFFF else vsize)
+            if begin < pos or end > n:
+                raise _Bad(f"a variable's data ({vsize} bytes at {begin}) is not within the file")
+    except _Bad as exc:
+        return str(exc)
+    except _Unchecked:
+        return ""
+    return ""
