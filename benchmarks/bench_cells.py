@@ -70,13 +70,46 @@ def filtering_cpu(n: int = 200) -> float:
     return (time.process_time() - c) / n
 
 
+class InCell:
+    """CPU seconds of the filters' own runs inside the cells of this process: their
+    ``batch_records`` less the calibration scores read at each step (``ScoreCollector``)."""
+
+    def __enter__(self) -> InCell:
+        from cpfw.filtering import FilterBase
+        from cpfw.scores import ScoreCollector
+
+        self.filtering = self.scoring = 0.0
+        self._saved = [(FilterBase, "batch_records"), (ScoreCollector, "__call__")]
+        self._saved = [(c, n, getattr(c, n)) for c, n in self._saved]
+        for cls, name, real in self._saved:
+            setattr(
+                cls, name, self._timed(real, "filtering" if name == "batch_records" else "scoring")
+            )
+        return self
+
+    def _timed(self, real, slot: str):
+        def timed(*args, **kwargs):
+            t0 = time.process_time()
+            try:
+                return real(*args, **kwargs)
+            finally:
+                setattr(self, slot, getattr(self, slot) + time.process_time() - t0)
+
+        return timed
+
+    def __exit__(self, *exc) -> None:
+        for cls, name, real in self._saved:
+            setattr(cls, name, real)
+        self.filtering -= self.scoring  # the scores run inside batch_records' step callback
+
+
 def run(executor: str, cells: int, workers: int, root: Path, client=None) -> dict[str, float]:
     """Seconds of one compare() into a fresh folder: ``wall``, ``parent`` CPU, ``workers`` CPU
     (pool workers: their rusage once the pool is shut down; dask workers: their process_time,
     asked before and after)."""
     out = root / f"{executor}-{time.monotonic_ns()}"
     before = client.run(time.process_time) if client is not None else None
-    with benchutil.Clock() as clock:
+    with benchutil.Clock() as clock, InCell() as in_cell:
         cpfw.compare(
             spec(cells),
             out=out,
@@ -84,12 +117,19 @@ def run(executor: str, cells: int, workers: int, root: Path, client=None) -> dic
             max_workers=workers,
             quiet=True,
         )
+    each = None
     if client is not None:
         after = client.run(time.process_time)
-        worker_cpu = sum(after[w] - before[w] for w in after)
+        each = sorted(after[w] - before[w] for w in after)
+        worker_cpu = sum(each)
     else:
         worker_cpu = clock.children
-    return {"wall": clock.wall, "parent": clock.cpu, "workers": worker_cpu}
+    times = {"wall": clock.wall, "parent": clock.cpu, "workers": worker_cpu}
+    if each is not None:
+        times["each_worker"] = each
+    if executor == "serial":
+        times["in_cell_filtering"] = in_cell.filtering
+    return times
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -157,6 +197,14 @@ def main(argv: list[str] | None = None) -> dict:
             f"{1e3 * filt:.2f} ms of it filtering, so the harness costs "
             f"{1e3 * (per_cell - filt):.2f} ms a cell"
         )
+    if "serial" in got:
+        own = got["serial"]["in_cell_filtering"] / n
+        per_cell = got["serial"]["parent"] / n
+        print(
+            f"serial, the filter's own run inside each cell (batch_records less the scores): "
+            f"{1e3 * own:.2f} ms CPU a cell, so the harness costs {1e3 * (per_cell - own):.2f} "
+            f"ms a cell besides it ({(per_cell - own) / own:.2f}x)"
+        )
     if "processes" in got:
         steady = (got["processes"]["workers"] - startup["workers"]) / (n - args.workers)
         print(
@@ -166,6 +214,9 @@ def main(argv: list[str] | None = None) -> dict:
             f"{startup['workers']:.2f} s of worker CPU; past it "
             f"a cell costs {1e3 * steady:.2f} ms of worker CPU"
         )
+    if "dask" in got:
+        each = ", ".join(f"{1e3 * c / n:.2f}" for c in got["dask"]["each_worker"])
+        print(f"dask: each worker's CPU, ms a cell of the run: {each}")
     if "processes" in got and "dask" in got:
         busy = {
             e: max(got[e]["parent"], got[e]["workers"] / args.workers)
@@ -213,6 +264,9 @@ def figures(res: dict) -> dict[str, float]:
         harness = 1e3 * serial["parent"] / n - out["filtering CPU ms/cell"]
         out["serial harness CPU ms/cell"] = harness
         out["serial harness / filtering"] = harness / out["filtering CPU ms/cell"]
+        own = 1e3 * serial["in_cell_filtering"] / n
+        out["in-cell filtering CPU ms/cell"] = own
+        out["serial harness / in-cell filtering"] = (1e3 * serial["parent"] / n - own) / own
     if "processes" in t and "dask" in t:
         p, d = t["processes"], t["dask"]
         out["dask / processes, wall"] = d["wall"] / p["wall"]
