@@ -518,8 +518,8 @@ def _csr_particle(x, states, i, n_steps, h, F, sq, indptr, indices, data, w, c0,
     buf = np.empty(d + 3)
     u = np.empty(d)
     r = np.empty(d_o)
-    for k in range(d):  # loops, not slices assigned from arrays: numba compiles those slowly
-        buf[k + 2] = x[i, k]
+    for m in range(d):  # loops, not slices assigned from arrays (k is the barrier's steepness)
+        buf[m + 2] = x[i, m]
     s0, s1, s2, s3 = states[i, 0], states[i, 1], states[i, 2], states[i, 3]
     for j in range(n_steps):
         s = j / n_steps
@@ -547,8 +547,8 @@ def _csr_particle(x, states, i, n_steps, h, F, sq, indptr, indices, data, w, c0,
         else:
             for m in range(d):
                 buf[m + 2] += h * u[m]
-    for k in range(d):
-        x[i, k] = buf[k + 2]
+    for m in range(d):
+        x[i, m] = buf[m + 2]
     states[i, 0], states[i, 1], states[i, 2], states[i, 3] = s0, s1, s2, s3
 
 
