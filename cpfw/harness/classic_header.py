@@ -59,18 +59,21 @@ def bytes_problem(data: bytes, size: int | None = None) -> str:
     if data[:3] != b"CDF" or data[3:4] not in (b"\x01", b"\x02"):
         return ""
     n = len(data) if size is None else size
-    off_size = 4 if data[3] == 1 else 8
+    offset = _I4 if data[3] == 1 else _I8  # a variable's begin: 32-bit, or 64-bit offsets
     pos = 8  # magic, numrecs
 
-    def i4() -> int:
+    def take(field: struct.Struct) -> int:
         nonlocal pos
-        if pos + 4 > n:
+        if pos + field.size > n:
             raise _Bad(f"the header ends past the file's {n} bytes")
-        if pos + 4 > len(data):
+        if pos + field.size > len(data):
             raise _Unchecked
-        (v,) = _I4.unpack_from(data, pos)
-        pos += 4
+        (v,) = field.unpack_from(data, pos)
+        pos += field.size
         return v
+
+    def i4() -> int:
+        return take(_I4)
 
     def count(what: str, item: int) -> int:
         v = i4()
@@ -125,17 +128,8 @@ def bytes_problem(data: bytes, size: int | None = None) -> str:
             t = i4()
             if t not in _SIZES:
                 raise _Bad(f"a variable has the type {t} at byte {pos - 4}")
-            i4()
-            (vsize,) = _U4.unpack_from(data, pos - 4)  # 2**32 - 1: a variable above 4 GiB
-            if off_size == 4:
-                begin = i4()
-            else:
-                if pos + 8 > n:
-                    raise _Bad(f"the header ends past the file's {n} bytes")
-                if pos + 8 > len(data):
-                    raise _Unchecked
-                (begin,) = _I8.unpack_from(data, pos)
-                pos += 8
+            vsize = take(_U4)  # 2**32 - 1: a variable above 4 GiB
+            begin = take(offset)
             end = begin + (0 if vsize == 0xFFFFFFFF else vsize)
             if begin < pos or end > n:
                 raise _Bad(f"a variable's data ({vsize} bytes at {begin}) is not within the file")
