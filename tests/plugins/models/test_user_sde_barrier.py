@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from cpfw_plugins.constraints.barrier import Barrier
 from cpfw_plugins.models.user_sde import UserEulerMaruyama
+from user_drifts import l96_ring
 
 import cpfw
 from cpfw.protocols import Window
@@ -16,14 +17,7 @@ from cpfw.threads import thread_limit
 D = 40
 
 
-@numba.njit
-def l96(x, t):
-    n, d = x.shape
-    out = np.empty_like(x)
-    for i in range(n):
-        for k in range(d):
-            out[i, k] = (x[i, (k + 1) % d] - x[i, k - 2]) * x[i, k - 1] - x[i, k] + 8.0
-    return out
+l96 = numba.njit(l96_ring)
 
 
 @pytest.fixture(scope="module")

@@ -10,15 +10,7 @@ import numpy as np
 import pytest
 from cpfw_plugins.models import _user_sde_numba as un
 from numba.core.errors import NumbaError
-
-
-def ring(x, t):
-    n, d = x.shape
-    out = np.empty_like(x)
-    for i in range(n):
-        for k in range(d):
-            out[i, k] = (x[i, (k + 1) % d] - x[i, k - 2]) * x[i, k - 1] - x[i, k] + 8.0
-    return out
+from user_drifts import l96_ring as ring
 
 
 def test_a_plain_njit_drift_is_inlined_with_its_python_function():
