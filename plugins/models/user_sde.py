@@ -43,7 +43,6 @@ In a TOML spec every callable parameter (``drift``, a callable ``diffusion``, ``
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import Callable
 from typing import Any
 
@@ -479,7 +478,7 @@ class UserEulerMaruyama:
         from cpfw.errors import ParameterError
         from cpfw.kernels import start_window
         from cpfw.streams import particle_streams
-        from cpfw.threads import region_threads, serial_region
+        from cpfw.threads import window_call
 
         from ._lorenz96_numba import barrier_tiles
         from ._user_sde_numba import user_barrier_kernels
@@ -518,10 +517,12 @@ class UserEulerMaruyama:
         logw = np.zeros(n if guided else 0)
         tiles = barrier_tiles(n)  # fixed tiles: the same numbers for any thread count
         work = out.size * J if tiles > 1 else 0
-        serial = serial_region(work)  # one thread: the serial twins (the same bits)
-        double, mixed = user_barrier_kernels(m._drift, m.d_x, serial=serial)
-        with contextlib.nullcontext() if serial else region_threads(work):
-            (mixed if kind == "mixed" else double)(out, J, t0, h, s, *ops, *tail, tiles, logw)
+        i = int(kind == "mixed")  # (double, mixed); one thread: the serial twins (the same bits)
+        pair = (
+            user_barrier_kernels(m._drift, m.d_x)[i],
+            user_barrier_kernels(m._drift, m.d_x, True)[i],
+        )
+        window_call(work, *pair, out, J, t0, h, s, *ops, *tail, tiles, logw)
         return (out, logw) if guided else out
 
 
