@@ -136,29 +136,30 @@ def is_numba_function(fn: object) -> bool:
     return bool(is_jitted(fn))
 
 
-#: Options of a jitted drift that inlining keeps as they are: the kernel is compiled with the same
-#: (none of them changes a number). Any other option (fastmath, error_model, parallel, locals,
-#: ...) would be lost in the kernel's own flags, so such a drift is called, not inlined.
-_INLINE_SAFE_OPTIONS = {"nopython": True, "boundscheck": None, "cache": True, "nogil": True}
+#: Options of a jitted drift that inlining keeps, with the values it may have: the kernel is
+#: compiled with the same (none of them changes a number). Any other option or value
+#: (fastmath, error_model, parallel, locals, boundscheck=True, ...) would be lost in the kernel's
+#: own flags, so such a drift is called, not inlined.
+_INLINE_SAFE_OPTIONS = {
+    "nopython": (True,),
+    "nogil": (True,),
+    "cache": (None, False, True),
+    "boundscheck": (None, False),
+}
 
 
 def inlined_drift(drift: Callable) -> Callable | None:
     """The jitted ``drift`` compiled again from its Python function with ``inline="always"`` (numba
-    inlines it into the kernel that calls it), or None when its options forbid it (see
-    :data:`_INLINE_SAFE_OPTIONS`; ``boundscheck`` and ``cache`` may be False/True too)."""
+    inlines it into the kernel that calls it), or None when its options forbid it
+    (:data:`_INLINE_SAFE_OPTIONS`)."""
     import numba
 
     py_func = getattr(drift, "py_func", None)
     options = getattr(drift, "targetoptions", None)
     if py_func is None or options is None:
         return None
-    for key, value in options.items():
-        if key in ("boundscheck", "cache") and value in (None, False, True):
-            if key == "boundscheck" and value:
-                return None
-            continue
-        if key not in _INLINE_SAFE_OPTIONS or value != _INLINE_SAFE_OPTIONS[key]:
-            return None
+    if any(value not in _INLINE_SAFE_OPTIONS.get(key, ()) for key, value in options.items()):
+        return None
     return numba.njit(inline="always")(py_func)
 
 
