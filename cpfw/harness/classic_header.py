@@ -86,14 +86,17 @@ def bytes_problem(data: bytes, size: int | None = None) -> str:
         size = count(f"{what} name length", 1)
         pos += size + (-size % 4)
 
+    def items(what: str, expected: int, item: int, listed: str) -> int:
+        """A list's tag and count: the count (0 for an absent list, two zeros)."""
+        tag = i4()
+        k = count(what, item)
+        if not (tag == 0 and k == 0) and tag != expected:
+            raise _Bad(f"{listed} has the tag {tag} at byte {pos - 8}")
+        return k
+
     def attributes(where: str) -> None:
         nonlocal pos
-        tag = i4()
-        k = count(f"{where} attribute", 12)
-        if tag == 0 and k == 0:
-            return
-        if tag != _ATT:
-            raise _Bad(f"a {where} attribute list has the tag {tag} at byte {pos - 8}")
+        k = items(f"{where} attribute", _ATT, 12, f"a {where} attribute list")
         for _ in range(k):
             name(f"{where} attribute")
             t = i4()
@@ -104,19 +107,13 @@ def bytes_problem(data: bytes, size: int | None = None) -> str:
             pos += size + (-size % 4)
 
     try:
-        tag = i4()
-        n_dims = count("dimension", 8)
-        if not (tag == 0 and n_dims == 0) and tag != _DIM:
-            raise _Bad(f"the dimension list has the tag {tag} at byte 8")
+        n_dims = items("dimension", _DIM, 8, "the dimension list")
         for _ in range(n_dims):
             name("dimension")
             if i4() < 0:
                 raise _Bad(f"a dimension length at byte {pos - 4} is negative")
         attributes("global")
-        tag = i4()
-        n_vars = count("variable", 16)
-        if not (tag == 0 and n_vars == 0) and tag != _VAR:
-            raise _Bad(f"the variable list has the tag {tag} at byte {pos - 8}")
+        n_vars = items("variable", _VAR, 16, "the variable list")
         for _ in range(n_vars):
             name("variable")
             rank = count("dimension id", 4)
