@@ -39,12 +39,22 @@ NV = 3
 KC = 64
 MC = 16
 _W = 16 * NV
+#: Widest last panel (N mod 16 NV columns) computed with the last full panel (``narrow`` in
+#: :func:`_micro_kernel`) rather than in masked 16-lane vectors: N = 100 leaves 4 columns, which
+#: in a masked vector took a fifth of the product's time (d = 400, measured).
+NARROW = 4
 
 _F32 = ir.FloatType()
 _I64 = ir.IntType(64)
 _I32 = ir.IntType(32)
 _VEC = ir.VectorType(_F32, 16)
 _MASK = ir.VectorType(ir.IntType(1), 16)
+_VEC4 = ir.VectorType(_F32, 4)
+_MASK4 = ir.VectorType(ir.IntType(1), 4)
+_IDX8 = ir.VectorType(_I32, 8)
+_IDX16 = ir.VectorType(_I32, 16)
+_SPREAD = [lane // 4 for lane in range(16)]  # lane 4 c + i takes entry c
+_COLMAJOR = [4 * (lane % 4) + lane // 4 for lane in range(16)]  # lane 4 c + i takes 4 i + c
 
 
 def _host_has_avx512() -> bool:
@@ -62,12 +72,18 @@ def _host_has_avx512() -> bool:
 AVAILABLE = _host_has_avx512()
 
 
-def _micro_kernel(nv: int, masked: bool, accumulate: bool):
+def _micro_kernel(nv: int, masked: bool, accumulate: bool, narrow: bool = False):
     """The intrinsic C[0:MR, 0:16 nv] (=|+=) Ap[0:K, 0:MR]^T B[0:K, 0:16 nv].
 
     Arguments (all intp): addresses of Ap (K x MR floats, K-major), B and C (row strides ``ldb``
     and ``ldc`` floats), K, ldb, ldc and ``mask``: with ``masked``, the lanes of the last vector
     that exist (bit l for lane l); ``accumulate`` starts from C instead of 0.
+
+    With ``narrow`` (and not ``masked``), the kernel also computes the t <= NARROW columns
+    C[0:MR, 16 nv : 16 nv + t] after the panel (``mask``: bit c for column c < t), in two
+    vectors whose lane 4 q + c holds row q (q < 4) and column c: per step k, A's 8 entries
+    spread four lanes each over them (two permutes), B[k, 16 nv : 16 nv + 4] repeated four
+    times, two fused multiply-adds instead of the 8 of a masked 16-lane panel for 4 columns.
     """
 
     @intrinsic
@@ -98,6 +114,36 @@ def _micro_kernel(nv: int, masked: bool, accumulate: bool):
             lanes = builder.bitcast(builder.trunc(mask_, ir.IntType(16)), _MASK)
             zero = ir.Constant(_VEC, [0.0] * 16)
             align = ir.Constant(_I32, 4)
+            if narrow:
+                v4ptr = _VEC4.as_pointer()
+                s4 = "p0" if str(vptr) == "ptr" else "p0v4f32"
+                mload4 = cgutils.get_or_insert_function(
+                    mod,
+                    ir.FunctionType(_VEC4, [v4ptr, _I32, _MASK4, _VEC4]),
+                    f"llvm.masked.load.v4f32.{s4}",
+                )
+                mstore4 = cgutils.get_or_insert_function(
+                    mod,
+                    ir.FunctionType(ir.VoidType(), [_VEC4, v4ptr, _I32, _MASK4]),
+                    f"llvm.masked.store.v4f32.{s4}",
+                )
+                cols = builder.bitcast(builder.trunc(mask_, ir.IntType(4)), _MASK4)
+                zero4 = ir.Constant(_VEC4, [0.0] * 4)
+                toff = ir.Constant(_I64, 16 * nv)
+
+                def c_tail(r):
+                    off = builder.add(builder.mul(ir.Constant(_I64, r), ldc_), toff)
+                    return builder.bitcast(builder.gep(cf, [off]), v4ptr)
+
+                def rows4(q):  # rows 4 q .. 4 q + 3 of C's narrow columns as one vector
+                    if not accumulate:
+                        return zero
+                    r = [builder.call(mload4, [c_tail(4 * q + i), align, cols, zero4])
+                         for i in range(4)]  # fmt: skip
+                    lo = builder.shuffle_vector(r[0], r[1], ir.Constant(_IDX8, list(range(8))))
+                    hi = builder.shuffle_vector(r[2], r[3], ir.Constant(_IDX8, list(range(8))))
+                    rowmajor = builder.shuffle_vector(lo, hi, ir.Constant(_IDX16, _COLMAJOR))
+                    return rowmajor
 
             def c_ptr(r, v):
                 off = builder.add(
@@ -114,6 +160,7 @@ def _micro_kernel(nv: int, masked: bool, accumulate: bool):
                 [load(c_ptr(r, v), v == nv - 1) if accumulate else zero for v in range(nv)]
                 for r in range(MR)
             ]
+            tinit = [rows4(0), rows4(1)] if narrow else []
             pre = builder.block
             loop = builder.append_basic_block("mk.loop")
             done = builder.append_basic_block("mk.done")
@@ -125,6 +172,9 @@ def _micro_kernel(nv: int, masked: bool, accumulate: bool):
             for r in range(MR):
                 for v in range(nv):
                     acc[r][v].add_incoming(init[r][v], pre)
+            tacc = [builder.phi(_VEC) for _ in tinit]
+            for q, phi in enumerate(tacc):
+                phi.add_incoming(tinit[q], pre)
             brow = builder.mul(kk, ldb_)
             bv = [
                 load(
@@ -146,11 +196,24 @@ def _micro_kernel(nv: int, masked: bool, accumulate: bool):
                 )  # fmt: skip
                 a = builder.shuffle_vector(a, ir.Constant(_VEC, ir.Undefined), splat)
                 new.append([builder.call(fma, [a, bv[v], acc[r][v]]) for v in range(nv)])
+            tnew = []
+            if narrow:  # lane 4 c + i: row 4 q + i, column c
+                pb4 = builder.bitcast(builder.gep(bf, [builder.add(brow, toff)]), v4ptr)
+                b4 = builder.call(mload4, [pb4, align, cols, zero4])
+                undef4 = ir.Constant(_VEC4, ir.Undefined)
+                b16 = builder.shuffle_vector(b4, undef4, ir.Constant(_IDX16, _SPREAD))
+                for q in range(2):
+                    pa4 = builder.gep(apf, [builder.add(arow, ir.Constant(_I64, 4 * q))])
+                    a4 = builder.load(builder.bitcast(pa4, v4ptr), align=4)
+                    a16 = builder.shuffle_vector(a4, undef4, ir.Constant(_IDX16, [0, 1, 2, 3] * 4))
+                    tnew.append(builder.call(fma, [a16, b16, tacc[q]]))
             knext = builder.add(kk, ir.Constant(_I64, 1))
             kk.add_incoming(knext, loop)
             for r in range(MR):
                 for v in range(nv):
                     acc[r][v].add_incoming(new[r][v], loop)
+            for q, phi in enumerate(tacc):
+                phi.add_incoming(tnew[q], loop)
             builder.cbranch(builder.icmp_signed("<", knext, k_), loop, done)
             builder.position_at_end(done)
             out = [[builder.phi(_VEC) for _ in range(nv)] for _ in range(MR)]  # phis first
@@ -158,12 +221,23 @@ def _micro_kernel(nv: int, masked: bool, accumulate: bool):
                 for v in range(nv):
                     out[r][v].add_incoming(init[r][v], pre)
                     out[r][v].add_incoming(new[r][v], loop)
+            tout = [builder.phi(_VEC) for _ in tinit]
+            for q, phi in enumerate(tout):
+                phi.add_incoming(tinit[q], pre)
+                phi.add_incoming(tnew[q], loop)
             for r in range(MR):
                 for v in range(nv):
                     if masked and v == nv - 1:
                         builder.call(mstore, [out[r][v], c_ptr(r, v), align, lanes])
                     else:
                         builder.store(out[r][v], c_ptr(r, v), align=4)
+            for q, vec in enumerate(tout):
+                for i in range(4):
+                    row = builder.shuffle_vector(
+                        vec, ir.Constant(_VEC, ir.Undefined),
+                        ir.Constant(ir.VectorType(_I32, 4), [4 * c + i for c in range(4)]),
+                    )  # fmt: skip
+                    builder.call(mstore4, [row, c_tail(4 * q + i), align, cols])
             return context.get_dummy_value()
 
         return sig, codegen
@@ -179,6 +253,8 @@ _tail2 = _micro_kernel(2, True, False)
 _tail2_acc = _micro_kernel(2, True, True)
 _tail3 = _micro_kernel(3, True, False)
 _tail3_acc = _micro_kernel(3, True, True)
+_full_narrow = _micro_kernel(NV, False, False, narrow=True)
+_full_narrow_acc = _micro_kernel(NV, False, True, narrow=True)
 
 
 def pack_rows(A: np.ndarray) -> np.ndarray:
@@ -226,15 +302,23 @@ def gemm_packed(Ap, B, C):
     rem = N - _W * nfull
     tv = (rem + 15) // 16  # vectors of the last, partial panel
     mask = (1 << (rem - 16 * (tv - 1))) - 1 if rem else 0
+    # a last panel of at most NARROW columns goes with the last full one (_micro_kernel, narrow)
+    narrow = nfull > 0 and 0 < rem <= NARROW
+    panels = nfull + (rem > 0 and not narrow)
     for first in range(0, nb, MC):  # row chunks: the chunk of C stays in L2
         for k0 in range(0, K, KC):
             kc = min(KC, K - k0)
-            for j in range(nfull + (rem > 0)):
+            for j in range(panels):
                 pb = b0 + (k0 * ldb + j * _W) * 4
                 for blk in range(first, min(nb, first + MC)):
                     pa = a0 + (blk * K + k0) * MR * 4
                     pc = c0 + (blk * MR * ldc + j * _W) * 4
-                    if j < nfull:
+                    if narrow and j == nfull - 1:
+                        if k0 == 0:
+                            _full_narrow(pa, pb, pc, kc, ldb, ldc, mask)
+                        else:
+                            _full_narrow_acc(pa, pb, pc, kc, ldb, ldc, mask)
+                    elif j < nfull:
                         if k0 == 0:
                             _full(pa, pb, pc, kc, ldb, ldc, 0)
                         else:
