@@ -7,7 +7,9 @@ over K in one pass, so the panel of B it reuses falls out of the L1 cache. Here 
 (:func:`pack_rows`: row blocks of ``MR`` rows, K-major), and :func:`gemm_packed` runs a
 register-blocked micro-kernel over it: an ``MR`` x ``16 NV`` block of C held in vector registers,
 one broadcast of A and ``NV`` loads of B per step k (B row-major, its columns the vector lanes,
-the last panel masked), K in blocks of ``KC`` so that the B panel stays in L1.
+the last panel masked), K in blocks of ``KC`` so that the B panel stays in L1. A last panel of at
+most ``NARROW`` columns (N = 100: 48 + 48 + 4) is computed with the last full panel, its 8 rows x
+4 columns in two vectors, instead of 8 masked vectors with 4 of 16 lanes each.
 
 The micro-kernel is written as LLVM vector IR (``<16 x float>`` and ``llvm.fma``) through a numba
 intrinsic, so it compiles where numba compiles, cached with the kernel. Every C entry is one

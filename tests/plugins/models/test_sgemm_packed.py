@@ -2,7 +2,8 @@
 
 Against the exact (float64) product within the sequential float32 bound, for shapes that take
 every path of the driver: rows not a multiple of the block, K across several K blocks and row
-chunks, the last panel of 1, 2 or 3 vectors (masked), a panel-free N < 16, K = 1 and K = 0.
+chunks, the last panel of 1, 2 or 3 vectors (masked), a narrow last panel of 1 to 4 columns
+computed with the last full panel (``NARROW``), a panel-free N < 16, K = 1 and K = 0.
 Each entry must be one chain of fused multiply-adds over k in order: checked against the chain
 computed in float64 (a product of two float32 is exact in float64), and through its
 consequence, that a column of C depends only on its own column of B.
@@ -19,12 +20,14 @@ pytestmark = pytest.mark.skipif(not sg.AVAILABLE, reason="the micro-kernel needs
 EPS32 = 2.0**-24
 
 SHAPES = [
-    (240, 400, 100),  # d_x = 400's E X^T: 30 blocks (two row chunks), 7 K blocks, tail of 4
+    (240, 400, 100),  # d_x = 400's E X^T: 30 blocks (two row chunks), 7 K blocks, narrow tail 4
     (400, 240, 100),  # its E^T R^T
     (19, 130, 47),  # 3 blocks, rows padded; a 3-vector tail of 15 lanes
     (13, 65, 33),  # 2-vector tail of one lane
     (7, 5, 3),  # no full panel, N < 16
-    (9, 1, 50),  # K = 1
+    (9, 1, 50),  # K = 1, a narrow tail of 2 columns
+    (21, 70, 49),  # a narrow tail of 1 column, rows padded, two K blocks
+    (30, 130, 99),  # a narrow tail of 3 columns after two full panels
     (300, 64, 96),  # 38 blocks (three chunks), exactly one K block, two full panels
 ]
 
@@ -61,6 +64,13 @@ def test_packed_product_is_the_ordered_float32_chain(shape):
     C2 = np.empty((sg.padded_rows(m), len(cols)), dtype=np.float32)
     sg.gemm_packed(Ap, np.ascontiguousarray(B[:, cols]), C2)
     np.testing.assert_array_equal(C2, C[:, cols])
+
+
+def test_the_narrow_tails_take_the_fused_panel():
+    """The shapes above with a last panel of 1 to 4 columns after a full one are the ones that
+    the driver computes with the last full panel (so the chain test covers that path)."""
+    tails = {n % (16 * sg.NV) for _, _, n in SHAPES if n >= 16 * sg.NV}
+    assert {1, 2, 3, 4} <= tails and sg.NARROW == 4
 
 
 def test_empty_inner_dimension_gives_zeros():
