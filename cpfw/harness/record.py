@@ -22,6 +22,7 @@ text) is written by xarray as netCDF4 instead.
 from __future__ import annotations
 
 import functools
+import hashlib
 import struct
 from collections.abc import Iterable, Iterator, Mapping
 from typing import Any
@@ -30,7 +31,15 @@ import numpy as np
 
 from .integrity import file_digest, values_digest
 
-__all__ = ["CellVar", "CellRecord", "seal_record", "record_bytes", "write_record"]
+__all__ = [
+    "CellVar",
+    "CellRecord",
+    "seal_record",
+    "record_bytes",
+    "sealed_bytes",
+    "write_record",
+    "write_sealed",
+]
 
 
 class CellVar:
@@ -410,3 +419,181 @@ def write_record(path, rec: CellRecord, note: str = "") -> None:
 
     data = record_bytes(rec)
     write_atomic(path, data if data is not None else rec.to_dataset(), note=note)
+
+
+# -- a cell's file sealed and encoded in one pass (issue 23, round 6) ------------------------
+
+_SHA_ATT = _name_bytes("sha256") + _NC_TYPE["c", 1] + _INT.pack(64)  # a hex digest's head
+_FILL_ATT = _name_bytes("_FillValue") + _att_bytes(np.float64(np.nan))  # as xarray writes floats
+_ENCODING_ATT = _name_bytes("_Encoding") + _att_bytes("utf-8")
+_F8, _I4 = np.dtype(">f8"), np.dtype(">i4")
+_TAG = {"d": _NC_TYPE["d", 8], "i": _NC_TYPE["i", 4], "b": _NC_TYPE["b", 1], "S": _NC_TYPE["S", 1]}
+
+
+class _Layout:
+    """What the files of one layout (each variable's name, dims, shape and netCDF type, in
+    record order) share: the dimension list, the variables' order in the file and each one's
+    header bytes before and after its digest. None of it depends on the values."""
+
+    __slots__ = ("dims", "order", "heads", "tails", "vsizes", "pads", "meta_size", "count")
+
+    def __init__(self, sizes: dict[str, int], planned: list[tuple[str, tuple, tuple, str]]):
+        # planned: (name, file dims, file shape, netCDF type char "d", "i", "b" or "S")
+        ids = {d: i for i, d in enumerate(sizes)}
+        dims = [b"\x00\x00\x00\x0a", _INT.pack(len(sizes))] if sizes else [_ABSENT]
+        dims += [_name_bytes(d) + _INT.pack(int(n)) for d, n in sizes.items()]
+        self.dims = b"".join(dims)
+        # scipy's order: sorted by shape, largest first, stably (as classic_bytes)
+        self.order = sorted(range(len(planned)), key=lambda i: planned[i][2], reverse=True)
+        self.heads, self.tails, self.vsizes, self.pads = [], [], [], []
+        for i in self.order:
+            name, vdims, shape, char = planned[i]
+            nbytes = int(np.prod(shape, dtype=np.int64)) * {"d": 8, "i": 4, "b": 1, "S": 1}[char]
+            pad = -nbytes % 4
+            n_atts, before, after = {"d": (2, _FILL_ATT, b""), "S": (2, b"", _ENCODING_ATT)}.get(
+                char, (1, b"", b"")
+            )
+            self.heads.append(
+                _var_head(name, tuple(ids[d] for d in vdims))
+                + b"\x00\x00\x00\x0c"
+                + _INT.pack(n_atts)
+                + before
+                + _SHA_ATT
+            )
+            self.tails.append(after + _TAG[char] + _INT.pack(nbytes + pad))
+            self.vsizes.append(nbytes + pad)
+            self.pads.append(_PAD.get(char, b"") * pad)
+        self.count = _INT.pack(len(planned))
+        self.meta_size = sum(
+            len(h) + 64 + len(t) + 8 for h, t in zip(self.heads, self.tails, strict=True)
+        )
+
+
+#: layout key -> its _Layout, or None when the classic format cannot hold it (string dims clash)
+_LAYOUTS: dict[tuple, _Layout | None] = {}
+
+
+def _layout(key: tuple) -> _Layout | None:
+    """The :class:`_Layout` of ``key`` ((name, dims, shape, type char, string length) a
+    variable), the sizes as :attr:`CellRecord.sizes` and :func:`record_bytes` give them."""
+    got = _LAYOUTS.get(key, False)
+    if got is not False:
+        return got
+    sizes: dict[str, int] = {}
+    for _, dims, shape, _, _ in key:
+        sizes.update(zip(dims, shape, strict=True))
+    planned = []
+    for name, dims, shape, char, n in key:
+        if char == "S":
+            strdim = f"string{n}"
+            if strdim in sizes and sizes[strdim] != n:
+                planned = None
+                break
+            sizes[strdim] = n
+            dims, shape = dims + (strdim,), shape + (n,)
+        planned.append((name, dims, shape, char))
+    got = _Layout(sizes, planned) if planned else None
+    if len(_LAYOUTS) >= 1024:
+        _LAYOUTS.clear()
+    _LAYOUTS[key] = got
+    return got
+
+
+@functools.lru_cache(maxsize=1024)
+def _digest_head(kind: str, shape: tuple[int, ...]) -> bytes:
+    """The bytes :func:`.integrity.values_digest` hashes before an array's values."""
+    return f"{kind}|{shape}|".encode()
+
+
+def sealed_bytes(rec: CellRecord) -> bytes | None:
+    """``record_bytes(seal_record(rec))``: the same bytes (or None), sealed and encoded in one
+    pass over the variables, each file's header pieces kept per layout (:class:`_Layout`) and
+    the float64 variables' values canonicalised and byte-swapped together in one array.
+
+    A record whose variables carry attributes of their own, which already has a ``sha256``
+    attribute or has no variables takes the two steps (tests/cpfw/harness/test_cell_record.py
+    compares the bytes). Issue 23, round 6: docs/performance.md#per-cell-round-6.
+    """
+    attrs = _attrs(rec.attrs)
+    if attrs is None:
+        return None
+    data_vars, coords = rec.data_vars, rec.coords
+    if "sha256" in attrs or not (data_vars or coords) or not data_vars.keys().isdisjoint(coords):
+        return record_bytes(seal_record(rec))
+    key, datas, digests, floats, float_at = [], [], {}, [], []
+    for source in (data_vars, coords):
+        for name, v in source.items():
+            if v.attrs:
+                return record_bytes(seal_record(rec))
+            a = v.values
+            kind, n = a.dtype.kind, 0
+            if kind == "f":
+                if a.dtype.itemsize != 8:
+                    return None
+                floats.append(a.ravel())
+                float_at.append(len(key))
+                char, data = "d", None  # digest and bytes below, with the other floats
+                digests[name] = None
+            else:
+                digests[name] = values_digest(a)
+                if a.dtype == np.int8:
+                    char, data = "b", a.tobytes()
+                elif kind in "iu":
+                    if a.size and (a.min() < _INT32.min or a.max() > _INT32.max):
+                        return None
+                    char, data = "i", a.astype(_I4).tobytes()
+                elif kind in "OUS":
+                    if any(not isinstance(s, str) for s in a.ravel().tolist()):
+                        return None
+                    chars, n = _chars(a)
+                    char, data = "S", chars.tobytes()
+                else:
+                    return None
+            key.append((name, v.dims, a.shape, char, n))
+            datas.append(data)
+    layout = _layout(tuple(key))
+    if layout is None:
+        return None
+    if floats:  # values_digest's bytes (NaN canonicalised) and the file's (big-endian) at once
+        flat = np.concatenate(floats)
+        canonical = np.where(np.isnan(flat), np.nan, flat).tobytes()
+        stored = flat.astype(_F8).tobytes()
+        start = 0
+        for i, a in zip(float_at, floats, strict=True):
+            name, shape = key[i][0], key[i][2]
+            end = start + 8 * a.size
+            h = hashlib.sha256(_digest_head("f", shape))
+            h.update(canonical[start:end])
+            digests[name] = h.hexdigest()
+            datas[i] = stored[start:end]
+            start = end
+    attrs["sha256"] = file_digest(rec.attrs, digests)
+    head = b"".join(
+        [
+            b"CDF\x02\x00\x00\x00\x00",
+            layout.dims,
+            _att_list(attrs),
+            b"\x00\x00\x00\x0b",
+            layout.count,
+        ]
+    )
+    begin = len(head) + layout.meta_size
+    parts = [head]
+    digest = [d.encode("ascii") for d in digests.values()]
+    for i, h, t, vsize in zip(layout.order, layout.heads, layout.tails, layout.vsizes, strict=True):
+        parts += (h, digest[i], t, begin.to_bytes(8, "big"))
+        begin += vsize
+    for i, pad in zip(layout.order, layout.pads, strict=True):
+        parts.append(datas[i])
+        if pad:
+            parts.append(pad)
+    return b"".join(parts)
+
+
+def write_sealed(path, rec: CellRecord, note: str = "") -> None:
+    """Write ``rec`` with its checksums (those of :func:`seal_record`) to ``path`` atomically:
+    the classic file of :func:`sealed_bytes`, else netCDF4 through xarray."""
+    from .._fileio import write_atomic
+
+    data = sealed_bytes(rec)
+    write_atomic(path, data if data is not None else seal_record(rec).to_dataset(), note=note)

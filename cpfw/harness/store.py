@@ -35,7 +35,7 @@ from .classic_header import header_problem
 from .filter_coords import filter_coords
 from .integrity import seal, verify
 from .observed import PREDICTIVE, PREDICTIVE_TIME, add_predictive, data_attrs
-from .record import CellRecord, seal_record, write_record
+from .record import CellRecord, write_sealed
 from .scoring import SCORES, add_scores
 from .spec import Spec
 
@@ -213,9 +213,10 @@ def write_atomic(path: Path, payload: bytes | xr.Dataset) -> None:
 def write_cell(path: Path, ds: CellRecord | xr.Dataset) -> None:
     """Write a cell (a :class:`~.record.CellRecord` or a Dataset) with its checksums
     (:func:`.integrity.seal`) atomically: a record as a classic netCDF file without building a
-    Dataset (:func:`.record.write_record`), a Dataset through xarray."""
+    Dataset, sealed and encoded in one pass (:func:`.record.write_sealed`), a Dataset through
+    xarray."""
     if isinstance(ds, CellRecord):
-        write_record(path, seal_record(ds), note="finished cells are kept")
+        write_sealed(path, ds, note="finished cells are kept")
     else:
         write_atomic(path, seal(ds))
 

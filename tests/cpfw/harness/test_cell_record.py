@@ -215,3 +215,48 @@ def test_the_classic_encoder_writes_scipys_bytes(monkeypatch, tmp_path):
     (tmp_path / "c.nc").write_bytes(plans[1][0])
     with xr.open_dataset(tmp_path / "c.nc", engine="netcdf4") as back:
         assert verify(back) == "" and back["mean"].dims == ("time", "state")
+
+
+def test_one_pass_sealing_writes_the_bytes_of_seal_then_encode():
+    """sealed_bytes (the cell file's one pass, issue 23 round 6) gives the bytes of
+    record_bytes(seal_record(rec)), or None exactly when they are None: for every kind of
+    variable, NaNs with a payload and -0.0, the same layout with other values (its header
+    pieces reused), strings of other lengths, real cells (estimates, particles, a failure) and
+    the records it leaves to the two steps (attributes of a variable, an old seal)."""
+    from cpfw.harness.record import sealed_bytes
+
+    payload_nan = np.frombuffer(np.uint64(0x7FF8_0000_0000_0ABC).tobytes(), dtype=np.float64)[0]
+    rec = _record()
+    rec["flag"] = ("state", np.array([1, 0], dtype=np.int8))
+    rec["labels"] = ("state", np.array(["a", "bcdef"], dtype=object))
+    rec["odd"] = (("state", "time"), np.array([[payload_nan, -0.0, 1e300], [np.nan, 0.0, -1.0]]))
+    other = _record()
+    other["flag"] = ("state", np.array([0, 1], dtype=np.int8))
+    other["labels"] = ("state", np.array(["xy", "z"], dtype=object))
+    other["odd"] = (("state", "time"), np.arange(6.0).reshape(2, 3))
+    other.attrs["cell"] = "PF__run0003__with_a_longer_name"
+    small = {
+        "seed": 2,
+        "n_runs": 2,
+        "model": {"name": "linear_gaussian", "n_obs": 4},
+        "filters": {"PF": {"filter": "bootstrap", "N": 16}},
+    }
+    spec = load_spec(small)
+    cells_ = [run_cell_stored(spec.to_json(), k) for k in cell_keys(spec)]
+    lorenz = load_spec(SPEC)
+    cells_ += [run_cell_stored(lorenz.to_json(), k) for k in cell_keys(lorenz)]
+    broken = load_spec({**small, "filters": {"PF": {"filter": "bootstrap", "N": 0}}})
+    cells_.append(run_cell_stored(broken.to_json(), cell_keys(broken)[0]))
+    with_attrs = _record()
+    with_attrs.data_vars["rmse"].attrs["units"] = "m"
+    resealed = seal_record(_record())
+    narrow = _record()
+    narrow["f32"] = ("time", np.arange(3, dtype=np.float32))
+    cases = [rec, other, rec, *cells_, with_attrs, resealed, _record(big=2**40), narrow]
+    assert "particles" in cells_[2] and int(cells_[-1]["failed"]) == 1
+    for case in cases:
+        want = record_bytes(seal_record(case))
+        assert sealed_bytes(case) == want
+    assert record_bytes(seal_record(_record(big=2**40))) is None
+    assert record_bytes(seal_record(narrow)) is None
+    assert sealed_bytes(rec) != sealed_bytes(other)

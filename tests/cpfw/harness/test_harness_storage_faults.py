@@ -217,6 +217,7 @@ def test_disk_full_reported_by_the_hdf5_library(tmp_path, monkeypatch):
 
     out = tmp_path / "out"
     monkeypatch.setattr(record, "record_bytes", lambda rec: None)
+    monkeypatch.setattr(record, "sealed_bytes", lambda rec: None)
 
     def to_netcdf(self, path=None, *args, **kwargs):
         raise RuntimeError("NetCDF: HDF error")

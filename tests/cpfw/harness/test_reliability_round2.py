@@ -104,6 +104,7 @@ def test_full_disk_at_cell_creation_keeps_finished_cells(tmp_path, monkeypatch):
     # cells written as netCDF4 through xarray (the classic writer's bytes meet the OS's ENOSPC
     # directly): HDF5 reports the file it could not create as EACCES
     monkeypatch.setattr(record, "record_bytes", lambda rec: None)
+    monkeypatch.setattr(record, "sealed_bytes", lambda rec: None)
     real = xr.Dataset.to_netcdf
     usage = shutil.disk_usage(tmp_path)
     calls = {"n": 0}
