@@ -352,9 +352,12 @@ def compare(
                 threads=threads,
                 out=outdir,
             ):
-                if outdir is not None and not written(ds):  # a remote cluster's cell
-                    write_cell(cell_path(outdir, spec, key), ds)
-                cells[key] = ds[[v for v in METRICS if v in ds]]
+                if outdir is not None and written(ds):
+                    cells[key] = ds  # its metrics alone already (run_cell_stored)
+                else:
+                    if outdir is not None:  # a remote cluster's cell
+                        write_cell(cell_path(outdir, spec, key), ds)
+                    cells[key] = ds[[v for v in METRICS if v in ds]]
                 computed += 1
                 failed += int(ds["failed"])
                 progress.finish_cell(bool(int(ds["failed"])))

@@ -42,6 +42,7 @@ __all__ = [
     "run_cells_stored",
     "written",
     "data_streams",
+    "data_stream",
     "filter_stream",
     "ensure_plugins",
 ]
@@ -69,6 +70,13 @@ def data_streams(seed: int, model_point: tuple[int, ...], run: int):
     """(model SeedSequence, simulation SeedSequence) of a (model sweep point, run)."""
     model_ss, sim_ss = keyed_seed_sequence(seed, "data", *model_point, run).spawn(2)
     return model_ss, sim_ss
+
+
+def data_stream(seed: int, model_point: tuple[int, ...], run: int, which: int):
+    """``data_streams(seed, model_point, run)[which]`` (0: the model's, 1: the simulation's),
+    the same SeedSequence made directly, without the parent and its other child (a spawned
+    child is ``SeedSequence(entropy, spawn_key=parent.spawn_key + (i,))``)."""
+    return keyed_seed_sequence(seed, "data", *model_point, run, which)
 
 
 def filter_stream(seed: int, key: CellKey) -> np.random.Generator:
@@ -149,9 +157,14 @@ def _simulated(spec: Spec, model_point: tuple[int, ...], run: int, spec_hash: st
     from ..simulate import simulate_arrays
     from .model_cache import cell_model
 
-    model_ss, sim_ss = data_streams(spec.seed, model_point, run)
-    model = cell_model(spec, spec_hash or spec.hash, model_point, model_ss)
-    return model, simulate_arrays(model, np.random.default_rng(sim_ss))
+    seed = spec.seed
+    # the model stream is made only if the model is built (not for a copy of the point's)
+    model = cell_model(
+        spec, spec_hash or spec.hash, model_point, lambda: data_stream(seed, model_point, run, 0)
+    )
+    return model, simulate_arrays(
+        model, np.random.default_rng(data_stream(seed, model_point, run, 1))
+    )
 
 
 def cell_cost(spec: Spec, key: CellKey) -> float:

@@ -25,6 +25,7 @@ from __future__ import annotations
 import pickle
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -57,11 +58,15 @@ def _stream_state(ss: np.random.SeedSequence, gen: np.random.Generator) -> tuple
 
 
 def cell_model(
-    spec: Any, spec_hash: str, model_point: tuple[int, ...], model_ss: np.random.SeedSequence
+    spec: Any,
+    spec_hash: str,
+    model_point: tuple[int, ...],
+    model_ss: np.random.SeedSequence | Callable[[], np.random.SeedSequence],
 ) -> Any:
     """The model of ``model_point`` of ``spec`` whose random parts come from ``model_ss`` (the
-    model stream of a cell's (sweep point, run)): a copy of the point's model when its build
-    draws nothing from the stream (module docstring), else a new build."""
+    model stream of a cell's (sweep point, run), or a function that makes it, called only when
+    the model is built): a copy of the point's model when its build draws nothing from the
+    stream (module docstring), else a new build."""
     import cpfw
 
     from ..registry import get_registry
@@ -75,6 +80,8 @@ def cell_model(
         key, blob = None, None
     if blob:
         return pickle.loads(blob)
+    if callable(model_ss):
+        model_ss = model_ss()
     gen = np.random.default_rng(model_ss)
     if blob is None:  # known to draw from its stream, or not to copy well
         return cpfw.make_model(name, rng=gen, **params)

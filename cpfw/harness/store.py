@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 from collections.abc import Mapping
 from datetime import UTC, datetime
@@ -194,11 +195,12 @@ def cell_stem(spec: Spec, key: CellKey) -> str:
 
 def cell_path(out: str | Path, spec: Spec, key: CellKey) -> Path:
     """``out/cells/<stem>.nc`` (:func:`cell_stem`); always a direct child of ``out/cells``."""
-    cells = Path(out) / "cells"
-    path = cells / f"{cell_stem(spec, key)}.nc"
-    if path.parent != cells or path.name in (".", ".."):  # pragma: no cover - cell_stem's guarantee
-        raise StorageError(f"cell file name {path.name!r} would leave {cells}")
-    return path
+    name = f"{cell_stem(spec, key)}.nc"  # never "." or ".."
+    if os.sep in name or (
+        os.altsep and os.altsep in name
+    ):  # pragma: no cover - cell_stem's guarantee
+        raise StorageError(f"cell file name {name!r} would leave {Path(out) / 'cells'}")
+    return Path(os.fspath(out), "cells", name)  # one parse (two joins cost 3x, issue 23)
 
 
 def write_atomic(path: Path, payload: bytes | xr.Dataset) -> None:
