@@ -42,6 +42,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import xarray as xr
@@ -209,6 +210,26 @@ def warm_scores() -> None:
     _WARM.append(True)
 
 
+_ENDS: dict[tuple[float, ...], np.ndarray] = {}
+
+
+def _interval_ends(levels: tuple[float, ...], given: Any) -> np.ndarray:
+    """The central intervals' end levels as covered_levels compares them, (1 -+ a) / 2 - 1e-12
+    (kept per ``levels``: a harness makes a collector a cell); a ParameterError
+    naming ``levels`` (as ``given``) unless every level lies in (0, 1)."""
+    ends = _ENDS.get(levels)
+    if ends is None:
+        lv = np.asarray(levels, dtype=float)
+        if not np.all((lv > 0.0) & (lv < 1.0)):
+            raise ParameterError("levels", f"must lie in (0, 1), got {list(given)!r}")
+        # writable (a read-only array is another numba type: another compilation); score_step
+        # only reads it, and no collector writes it
+        ends = np.concatenate([0.5 * (1.0 - lv), 0.5 * (1.0 + lv)]) - 1e-12
+        if len(_ENDS) < 64:
+            _ENDS[levels] = ends
+    return ends
+
+
 class ScoreCollector:
     """Scores of a filter's marginals against the truth, accumulated step by step.
 
@@ -238,11 +259,7 @@ class ScoreCollector:
         self.rng = rng
         self.levels = tuple(float(a) for a in levels)
         self.bins = int(bins)
-        lv = np.asarray(self.levels, dtype=float)
-        if not np.all((lv > 0.0) & (lv < 1.0)):
-            raise ParameterError("levels", f"must lie in (0, 1), got {list(levels)!r}")
-        # the interval ends' CDF levels as covered_levels compares them: (1 -+ a) / 2 - 1e-12
-        self._ends = np.concatenate([0.5 * (1.0 - lv), 0.5 * (1.0 + lv)]) - 1e-12
+        self._ends = _interval_ends(self.levels, levels)
         M = self.truth.shape[0]
         self.crps_time = np.full(M, np.nan)
         self.hits = np.zeros((len(self.levels), M), dtype=np.int64)

@@ -18,6 +18,7 @@ with the reason in ``error`` (docs/architecture.md#failures), so no NaN is count
 
 from __future__ import annotations
 
+import functools
 import importlib
 import json
 import time
@@ -113,21 +114,32 @@ def ensure_plugins(modules: list[str], base_dir: str | None = None) -> None:
         _IMPORTED.add(name)
 
 
-_SPECS: dict[str, tuple[Spec, str]] = {}
+_SPECS: dict[str, tuple[Spec, str, str | None]] = {}
 
 
-def _spec_and_hash(spec_json: str) -> tuple[Spec, str]:
-    """The Spec of ``spec_json`` and its hash, made once per process (a cell's worker gets the
-    spec as JSON; hashing it cost about 0.1 ms a cell, twice, issue 23)."""
+def _spec_entry(spec_json: str) -> tuple[Spec, str, str | None]:
+    """The Spec of ``spec_json``, its hash and its ``import_path()``, made once per process (a
+    cell's worker gets the spec as JSON; hashing it cost about 0.1 ms a cell, twice, issue 23)."""
     got = _SPECS.get(spec_json)
     if got is None:
         spec = Spec.from_dict(json.loads(spec_json))
-        got = _SPECS[spec_json] = (spec, spec.hash)
+        got = _SPECS[spec_json] = (spec, spec.hash, spec.import_path())
     return got
 
 
+def _spec_and_hash(spec_json: str) -> tuple[Spec, str]:
+    """The Spec of ``spec_json`` and its hash (:func:`_spec_entry`)."""
+    return _spec_entry(spec_json)[:2]
+
+
 def _spec(spec_json: str) -> Spec:
-    return _spec_and_hash(spec_json)[0]
+    return _spec_entry(spec_json)[0]
+
+
+@functools.lru_cache(maxsize=4096)
+def _point_json(point: tuple[int, ...]) -> str:
+    """A sweep point as a cell file's attribute (JSON list)."""
+    return json.dumps(list(point))
 
 
 def make_data(spec: Spec, model_point: tuple[int, ...], run: int):
@@ -318,8 +330,8 @@ def written(ds: CellRecord | xr.Dataset) -> bool:
 
 
 def _run_cell(spec_json: str, key: CellKey) -> CellRecord:
-    spec, spec_hash = _spec_and_hash(spec_json)
-    ensure_plugins(spec.plugins, spec.import_path())
+    spec, spec_hash, import_path = _spec_entry(spec_json)
+    ensure_plugins(spec.plugins, import_path)
     t_start = time.perf_counter()
     try:
         if spec.data:  # observations from a file
@@ -346,8 +358,8 @@ def _run_cell(spec_json: str, key: CellKey) -> CellRecord:
         cell=key.name(spec),
         label=key.label,
         run=key.run,
-        model_point=json.dumps(list(key.model_point)),
-        filter_point=json.dumps(list(key.filter_point)),
+        model_point=_point_json(key.model_point),
+        filter_point=_point_json(key.filter_point),
         spec_hash=spec_hash,
     )
     return rec

@@ -30,7 +30,7 @@ import xarray as xr
 
 from ..scores import LEVELS, PIT_BINS
 
-__all__ = ["SCORES", "add_scores", "cell_index"]
+__all__ = ["SCORES", "CellIndex", "add_scores", "cell_index"]
 
 #: Score variables of a cell file (read back with the metrics).
 SCORES = (
@@ -82,8 +82,41 @@ def cell_index(spec: Any, key: Any) -> tuple:
     return tuple(idx)
 
 
-def add_scores(ds: xr.Dataset, spec: Any, cells: Mapping[Any, xr.Dataset]) -> xr.Dataset:
-    """``ds`` with the score variables of ``cells`` (a results Dataset from ``assemble``)."""
+class CellIndex:
+    """:func:`cell_index` for the cells of one spec, and the positions of a cell's times on the
+    results' ``time`` grid; what does not depend on the run is computed once per (label, model
+    point, filter point), the positions once per time grid (the assembly of 400 small cells
+    spent about 0.1 ms a cell on them, issue 23)."""
+
+    def __init__(self, spec: Any, time: np.ndarray):
+        self.spec, self.time = spec, time
+        self._parts: dict[tuple, tuple] = {}
+        self._positions: dict[bytes, np.ndarray] = {}
+
+    def __call__(self, key: Any) -> tuple:
+        """``cell_index(spec, key)``."""
+        where = (key.label, key.model_point, key.filter_point)
+        part = self._parts.get(where)
+        if part is None:
+            ix = cell_index(self.spec, key)
+            part = self._parts[where] = (ix[0], ix[2:])
+        return (part[0], key.run, *part[1])
+
+    def positions(self, times: np.ndarray) -> np.ndarray:
+        """Indices into the ``time`` grid of a cell's ``times`` (rounded to 1e-12)."""
+        times = np.asarray(times, dtype=float)
+        tag = times.tobytes()
+        pos = self._positions.get(tag)
+        if pos is None:
+            pos = self._positions[tag] = np.searchsorted(self.time, np.round(times, 12))
+        return pos
+
+
+def add_scores(
+    ds: xr.Dataset, spec: Any, cells: Mapping[Any, xr.Dataset], index: CellIndex | None = None
+) -> xr.Dataset:
+    """``ds`` with the score variables of ``cells`` (a results Dataset from ``assemble``);
+    ``index``: the assembly's :class:`CellIndex` (one over ``ds``'s time grid if None)."""
     base = (ds.sizes["filter"], ds.sizes["run"], *(ds.sizes[d] for d in spec.dims))
     levels = np.asarray(LEVELS)
     time = ds["time"].values
@@ -95,10 +128,11 @@ def add_scores(ds: xr.Dataset, spec: Any, cells: Mapping[Any, xr.Dataset]) -> xr
     crps_time = np.full(base + (time.size,), np.nan)
     coverage = np.full(base + (levels.size,), np.nan)
     rank_hist = np.zeros(base + (PIT_BINS,), dtype=np.int64)
+    index = index if index is not None else CellIndex(spec, time)
     for key, c in cells.items():
         if "crps" not in c:
             continue
-        ix = cell_index(spec, key)
+        ix = index(key)
         crps[ix] = float(c["crps"])
         loglik[ix] = float(c["log_likelihood"])
         if "log_evidence_constrained" in c:
@@ -109,8 +143,7 @@ def add_scores(ds: xr.Dataset, spec: Any, cells: Mapping[Any, xr.Dataset]) -> xr
         coverage[ix] = c["coverage"].values
         rank_hist[ix] = c["rank_hist"].values
         if "time" in c.coords:
-            pos = np.searchsorted(time, np.round(c["time"].values, 12))
-            crps_time[ix][..., pos] = c["crps_time"].values
+            crps_time[ix][..., index.positions(c["time"].values)] = c["crps_time"].values
     vdims = ("filter", "run", *spec.dims)
     out = ds.assign(
         crps=(vdims, crps),

@@ -37,7 +37,7 @@ from .filter_coords import filter_coords
 from .integrity import seal, verify
 from .observed import PREDICTIVE, PREDICTIVE_TIME, add_predictive, data_attrs
 from .record import CellRecord, write_sealed
-from .scoring import SCORES, add_scores
+from .scoring import SCORES, CellIndex, add_scores
 from .spec import Spec
 
 __all__ = [
@@ -319,24 +319,16 @@ def assemble(spec: Spec, cells: Mapping[CellKey, xr.Dataset]) -> xr.Dataset:
     error = np.full(base, "cell missing", dtype=object)
     rmse = np.full(base + (time.size,), np.nan)
     ess = np.full(base + (time.size,), np.nan)
+    index = CellIndex(spec, time)  # cell_index and the time positions, memoised
     for key, c in cells.items():
-        own = spec.filter_dims(key.label)
-        idx: list = [labels.index(key.label), key.run]
-        for d in dims:
-            if d in spec.model_dims:
-                idx.append(key.model_point[spec.model_dims.index(d)])
-            elif d in own:
-                idx.append(key.filter_point[own.index(d)])
-            else:
-                idx.append(slice(None))
-        ix = tuple(idx)
+        ix = index(key)
         nmse[ix] = float(c["nmse"])
         runtime[ix] = float(c["runtime"])
         failed[ix] = int(c["failed"])
         collapsed[ix] = int(c["n_collapsed"])
         error[ix] = str(c["error"].values)
         if "time" in c.coords:
-            pos = np.searchsorted(time, np.round(c["time"].values, 12))
+            pos = index.positions(c["time"].values)
             rmse[ix][..., pos] = c["rmse"].values  # rmse[ix] is a view (basic indexing)
             ess[ix][..., pos] = c["ess"].values
     vdims = ("filter", "run", *dims)
@@ -357,7 +349,7 @@ def assemble(spec: Spec, cells: Mapping[CellKey, xr.Dataset]) -> xr.Dataset:
             **{d: _coord(spec.sweeps[d].values) for d in dims},
         },
     )
-    ds = add_scores(ds, spec, cells)  # crps, coverage, rank_hist, log_likelihood, ...
+    ds = add_scores(ds, spec, cells, index)  # crps, coverage, rank_hist, log_likelihood, ...
     if spec.data:  # observations from a file: the predictive scores
         ds = add_predictive(ds, spec, cells)
     ds = ds.assign_coords(filter_coords(spec))  # plugin, constraint, N, kernel along filter

@@ -103,3 +103,39 @@ def test_the_local_cluster_starts_its_workers_without_the_profiler(monkeypatch):
     assert executors.local_cluster(2) == "cluster"
     assert seen["profile"] is False and seen["kwargs"]["n_workers"] == 2
     assert dask.config.get("distributed.worker.profile.enabled") == before
+
+
+def test_the_simulation_stream_made_directly_is_the_spawned_child():
+    """data_stream (issue 23, round 6) is data_streams' child, made without its parent: the
+    same entropy, spawn key and state words for model and simulation streams."""
+    from cpfw.harness.cells import data_stream, data_streams
+
+    for seed, point, run in [(0, (), 0), (7, (1,), 2), (2**40 + 3, (0, 4), 399)]:
+        for which, child in enumerate(data_streams(seed, point, run)):
+            direct = data_stream(seed, point, run, which)
+            assert (direct.entropy, direct.spawn_key) == (child.entropy, child.spawn_key)
+            np.testing.assert_array_equal(direct.generate_state(8), child.generate_state(8))
+    a, b = data_stream(0, (), 0, 0).generate_state(4), data_stream(0, (), 0, 1).generate_state(4)
+    assert not np.array_equal(a, b)
+
+
+def test_the_assembly_index_memo_gives_cell_index():
+    """CellIndex (the assembly's memo, round 6) gives cell_index for every cell of a spec with
+    a model sweep, one filter's own sweep and a filter broadcast along it, and the positions of
+    searchsorted on the rounded times; and levels outside (0, 1) are refused every time."""
+    from cpfw.harness.scoring import CellIndex, cell_index
+    from cpfw.scores import ScoreCollector
+
+    spec = load_spec({**SPEC, "model": {"name": "linear_gaussian", "n_obs": [3, 4]}})
+    time = np.array([0.1, 0.2, 0.3, 0.4])
+    index = CellIndex(spec, time)
+    keys = cell_keys(spec)
+    assert len({repr(cell_index(spec, k)) for k in keys}) == len(keys)  # slices: no hash
+    for key in keys + keys:
+        assert index(key) == cell_index(spec, key)
+    for t in (time[:3], time, time[1:] + 1e-13):
+        np.testing.assert_array_equal(index.positions(t), np.searchsorted(time, np.round(t, 12)))
+        np.testing.assert_array_equal(index.positions(t), np.searchsorted(time, np.round(t, 12)))
+    for _ in range(2):
+        with pytest.raises(cpfw.ParameterError, match="levels"):
+            ScoreCollector(np.zeros((3, 2)), np.random.default_rng(0), levels=(0.5, 1.2))
