@@ -326,8 +326,12 @@ class ScoreCollector:
         total = self.n_scored.sum()
         with np.errstate(invalid="ignore", divide="ignore"):
             cov = self.hits.sum(axis=1) / total if total else np.full(len(self.levels), np.nan)
+            # np.nanmean's own steps (the NaNs set to 0, their sum over the count of the
+            # others): the same number in a third of its calls (a harness reads it every cell)
+            scored = ~np.isnan(self.crps_time)
+            crps = np.where(scored, self.crps_time, 0.0).sum() / np.count_nonzero(scored)
         variables = {
-            "crps": ((), np.asarray(float(np.nanmean(self.crps_time)) if total else np.nan)),
+            "crps": ((), np.asarray(float(crps) if total else np.nan)),
             "crps_time": (("time",), self.crps_time),
             "coverage": (("level",), np.asarray(cov, dtype=float)),
             "rank_hist": (("pit_bin",), self.pit_counts),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -42,19 +43,28 @@ def simulate_arrays(
     truth = np.empty((M + 1, model.d_x))
     y = np.full((M + 1, model.d_y), np.nan)
     x = np.asarray(model.initial_truth(gen), dtype=float).reshape(1, model.d_x)
-    if not np.isfinite(x).all():
+    if not _all_finite(x):
         raise _diverged(model, "the initial truth", t, 0)
     truth[0] = x[0]
     with np.errstate(over="ignore", invalid="ignore"):
         for n in range(1, M + 1 if until is None else min(M, int(until)) + 1):
             x = k.propagate(x, t[n - 1], t[n], gen)
-            if not np.isfinite(x).all():
+            if not _all_finite(x):
                 raise _diverged(model, "the truth", t, n)
             truth[n] = x[0]
             y[n] = model.sample_obs(x, gen)[0]
-            if not np.isfinite(y[n]).all():
+            if not _all_finite(y[n]):
                 raise _diverged(model, "the observation", t, n)
     return truth, y
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """Whether every entry of ``a`` is finite: a small array (one state, one observation) by
+    Python's ``math.isfinite`` over its items, about 4x faster than numpy's ufunc and reduction
+    there (issue 23); a bigger or non-float one by numpy."""
+    if a.size <= 16 and a.dtype.kind == "f":
+        return all(map(math.isfinite, a.ravel().tolist()))
+    return bool(np.isfinite(a).all())
 
 
 def simulate(model: Model, rng: RngLike, kernel: str | Kernel | None = None) -> xr.Dataset:

@@ -5,6 +5,7 @@ Each check raises :class:`cpfw.errors.ParameterError` naming the parameter and t
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -124,6 +125,10 @@ def check_float(name: str, value: float, *, finite: bool = True) -> float:
 
     ``finite=False`` lets +-inf through (NaN never). A 0-d real array counts as a number.
     """
+    if type(value) is float or type(value) is np.float64:  # the common case, in a few calls
+        v = float(value)
+        if math.isfinite(v) or (not finite and not math.isnan(v)):
+            return v
     if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf":
         value = value.item()
     if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.number):
@@ -136,7 +141,7 @@ def check_float(name: str, value: float, *, finite: bool = True) -> float:
         v = float(value)
     except OverflowError:  # an int too large for a float
         raise ParameterError(name, f"is too large for a float64, got {short_repr(value)}") from None
-    if np.isnan(v) or (finite and not np.isfinite(v)):
+    if math.isnan(v) or (finite and not math.isfinite(v)):
         raise ParameterError(name, f"must be a finite number, got {short_repr(value)}")
     return v
 

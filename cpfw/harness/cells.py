@@ -459,8 +459,8 @@ def _truth_cell(
     scores, score_coords = collector.arrays()  # crps, crps_time, coverage, rank_hist
     variables: dict[str, Any] = {
         "nmse": nmse_value,
-        "rmse": ("time", rmse),
-        "ess": ("time", np.asarray(ess, dtype=float)),
+        "rmse": (("time",), rmse),
+        "ess": (("time",), np.asarray(ess, dtype=float)),
         "runtime": runtime,
         "n_collapsed": int(np.nansum(failed)) if failed is not None else 0,
         "failed": np.int8(bool(reason)),
@@ -486,4 +486,4 @@ def _truth_cell(
         variables["particles"] = (("kept_time", "particle", "state"), out.get("particles"))
         variables["log_weights"] = (("kept_time", "particle"), out.get("log_weights"))
         variables["truth_kept"] = (("kept_time", "state"), truth[_nearest(model.times, kept_time)])
-    return CellRecord(variables, coords)
+    return CellRecord.from_arrays(variables, coords)

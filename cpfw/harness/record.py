@@ -159,6 +159,33 @@ class CellRecord:
         return CellRecord._of(data, coords, dict(self.attrs))
 
     @classmethod
+    def from_arrays(cls, data_vars: Mapping[str, Any], coords: Mapping[str, Any]) -> CellRecord:
+        """The record ``CellRecord(data_vars, coords)`` makes, for ``data_vars`` values given as
+        ``(dims, values)`` with ``dims`` a tuple of names (any other form goes through
+        ``CellRecord``'s own conversion), and ``coords`` as 1-d arrays: the same record and
+        checks in fewer calls (a harness makes one a cell, issue 23)."""
+        made: dict[str, CellVar] = {}
+        for name, value in data_vars.items():
+            if type(value) is tuple and len(value) == 2 and type(value[0]) is tuple:
+                dims, values = value
+                values = np.asarray(values)
+                if len(dims) != values.ndim:
+                    raise ValueError(f"dims {dims} do not match the shape {values.shape}")
+                made[name] = CellVar._checked(dims, values, {})
+            else:
+                made[name] = _var(value)
+        axes = {}
+        for name, values in coords.items():
+            if isinstance(values, tuple | CellVar):
+                axes[name] = _var(values)
+                continue
+            values = np.asarray(values)
+            if values.ndim != 1:
+                raise ValueError(f"dims {(name,)} do not match the shape {values.shape}")
+            axes[name] = CellVar._checked((name,), values, {})
+        return cls._of(made, axes, {})
+
+    @classmethod
     def _of(cls, data_vars: dict, coords: dict, attrs: dict) -> CellRecord:
         """A record of CellVars already made (kept, not copied)."""
         rec = cls.__new__(cls)

@@ -273,3 +273,21 @@ def test_pairwise_sum_is_numpys_sum():
         a = rng.normal(size=n) * 10.0 ** rng.integers(-8, 8, size=n)
         assert pairwise_sum(a, 0, n) == np.sum(a), n
         assert n < 2 or pairwise_sum(a, 1, n - 1) == np.sum(a[1:]), n
+
+
+def test_the_collectors_mean_crps_is_nanmeans_number():
+    """ScoreCollector.arrays' mean CRPS (np.nanmean's steps written out, issue 23 round 6) is
+    np.nanmean's number bit for bit, over arrays of many sizes (numpy's pairwise summation
+    blocks), scales and NaN fractions."""
+    rng = np.random.default_rng(23)
+    collector = ScoreCollector(np.zeros((1, 1)), rng)
+    collector.n_scored[:] = 1
+    for _ in range(400):
+        n = int(rng.integers(1, 300))
+        a = rng.standard_normal(n) * 10 ** rng.uniform(-8, 8)
+        a[rng.random(n) < rng.random()] = np.nan
+        if np.isnan(a).all():
+            continue
+        collector.crps_time = a
+        got = collector.arrays()[0]["crps"][1]
+        assert float(got) == float(np.nanmean(a))

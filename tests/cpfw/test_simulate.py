@@ -85,3 +85,21 @@ def test_cli_simulate_of_a_diverging_model_is_one_line_and_writes_nothing(tmp_pa
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "non-finite at t = 0.1" in err and "F=1000000.0" in err
     assert not out.exists()
+
+
+def test_the_small_array_finiteness_check_is_numpys():
+    """simulate's _all_finite (math.isfinite over a small state's items, round 6 of issue 23)
+    answers as np.isfinite(a).all() for small and big arrays, float32, ints and each of NaN,
+    +inf and -inf in any position."""
+    from cpfw.simulate import _all_finite
+
+    rng = np.random.default_rng(0)
+    cases = [np.zeros((1, 2)), np.arange(5), np.ones(3, dtype=np.float32), np.zeros((1, 40))]
+    for size in (1, 2, 16, 17, 100):
+        for bad in (np.nan, np.inf, -np.inf):
+            a = rng.standard_normal((1, size))
+            a[0, rng.integers(size)] = bad
+            cases += [a, a.astype(np.float32), a.ravel()]
+    for a in cases:
+        assert _all_finite(a) == bool(np.isfinite(a).all())
+    assert not _all_finite(cases[-1]) and _all_finite(cases[0])

@@ -267,3 +267,14 @@ def test_symmetry_check_is_allclose():
                 assert "symmetric" in str(exc)
                 got = False
             assert got == want, (scale, a[0, 1] - a[1, 0])
+
+
+def test_check_float_fast_path_keeps_the_answers_and_messages():
+    """A float or numpy float64 (the fast path, issue 23 round 6) gives the float, or the same
+    ParameterError as before: NaN always refused, +-inf only when finite."""
+    for kind in (float, np.float64):
+        assert type(check_float("a", kind(0.25))) is float and check_float("a", kind(-3.0)) == -3.0
+        for value, finite in ((np.nan, True), (np.nan, False), (np.inf, True), (-np.inf, True)):
+            with pytest.raises(ParameterError, match=r"^a: must be a finite number, got "):
+                check_float("a", kind(value), finite=finite)
+        assert check_float("a", kind(-np.inf), finite=False) == -np.inf

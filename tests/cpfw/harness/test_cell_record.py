@@ -260,3 +260,42 @@ def test_one_pass_sealing_writes_the_bytes_of_seal_then_encode():
     assert record_bytes(seal_record(_record(big=2**40))) is None
     assert record_bytes(seal_record(narrow)) is None
     assert sealed_bytes(rec) != sealed_bytes(other)
+
+
+def test_from_arrays_makes_the_record_the_constructor_makes():
+    """CellRecord.from_arrays (a cell's fast constructor, round 6) gives CellRecord's record:
+    the same dims, values (the same array objects), attributes and coordinates, for tuples of
+    dims, scalars, (dims, values, attrs), a CellVar and tuple coordinates; and refuses dims
+    that do not match the shape, as the constructor does."""
+    import pytest
+
+    from cpfw.harness.record import CellVar
+
+    mean = np.arange(6.0).reshape(3, 2)
+    data = {
+        "nmse": 0.5,
+        "failed": np.int8(1),
+        "error": "",
+        "rmse": (("time",), np.array([1.0, 2.0, 3.0])),
+        "mean": (("time", "state"), mean),
+        "crps": ((), np.asarray(0.1)),
+        "rmse2": ("time", [1.0, 2.0, 3.0]),
+        "noted": (("time",), np.zeros(3), {"units": "m"}),
+        "copied": CellVar(("state",), np.ones(2), {"a": 1}),
+    }
+    coords = {"time": np.array([0.1, 0.2, 0.3]), "state": ("state", np.arange(2))}
+    fast, slow = CellRecord.from_arrays(data, coords), CellRecord(data, coords)
+    for mine, theirs in ((fast.data_vars, slow.data_vars), (fast.coords, slow.coords)):
+        assert list(mine) == list(theirs)
+        for name in mine:
+            a, b = mine[name], theirs[name]
+            assert a.dims == b.dims and a.attrs == b.attrs and a.values.dtype == b.values.dtype
+            np.testing.assert_array_equal(a.values, b.values)
+    assert fast["mean"].values is mean and fast.attrs == slow.attrs == {}
+    for bad in ({"x": (("time",), np.zeros((2, 2)))}, {"x": (("a", "b"), np.zeros(2))}):
+        with pytest.raises(ValueError, match="do not match the shape"):
+            CellRecord.from_arrays(bad, {})
+        with pytest.raises(ValueError, match="do not match the shape"):
+            CellRecord(bad, {})
+    with pytest.raises(ValueError, match="do not match the shape"):
+        CellRecord.from_arrays({}, {"time": np.zeros((2, 2))})
