@@ -18,6 +18,7 @@ with the reason in ``error`` (docs/architecture.md#failures), so no NaN is count
 
 from __future__ import annotations
 
+import functools
 import importlib
 import json
 import time
@@ -42,6 +43,7 @@ __all__ = [
     "run_cells_stored",
     "written",
     "data_streams",
+    "data_stream",
     "filter_stream",
     "ensure_plugins",
 ]
@@ -69,6 +71,13 @@ def data_streams(seed: int, model_point: tuple[int, ...], run: int):
     """(model SeedSequence, simulation SeedSequence) of a (model sweep point, run)."""
     model_ss, sim_ss = keyed_seed_sequence(seed, "data", *model_point, run).spawn(2)
     return model_ss, sim_ss
+
+
+def data_stream(seed: int, model_point: tuple[int, ...], run: int, which: int):
+    """``data_streams(seed, model_point, run)[which]`` (0: the model's, 1: the simulation's),
+    the same SeedSequence made directly, without the parent and its other child (a spawned
+    child is ``SeedSequence(entropy, spawn_key=parent.spawn_key + (i,))``)."""
+    return keyed_seed_sequence(seed, "data", *model_point, run, which)
 
 
 def filter_stream(seed: int, key: CellKey) -> np.random.Generator:
@@ -105,21 +114,32 @@ def ensure_plugins(modules: list[str], base_dir: str | None = None) -> None:
         _IMPORTED.add(name)
 
 
-_SPECS: dict[str, tuple[Spec, str]] = {}
+_SPECS: dict[str, tuple[Spec, str, str | None]] = {}
 
 
-def _spec_and_hash(spec_json: str) -> tuple[Spec, str]:
-    """The Spec of ``spec_json`` and its hash, made once per process (a cell's worker gets the
-    spec as JSON; hashing it cost about 0.1 ms a cell, twice, issue 23)."""
+def _spec_entry(spec_json: str) -> tuple[Spec, str, str | None]:
+    """The Spec of ``spec_json``, its hash and its ``import_path()``, made once per process (a
+    cell's worker gets the spec as JSON; hashing it cost about 0.1 ms a cell, twice, issue 23)."""
     got = _SPECS.get(spec_json)
     if got is None:
         spec = Spec.from_dict(json.loads(spec_json))
-        got = _SPECS[spec_json] = (spec, spec.hash)
+        got = _SPECS[spec_json] = (spec, spec.hash, spec.import_path())
     return got
 
 
+def _spec_and_hash(spec_json: str) -> tuple[Spec, str]:
+    """The Spec of ``spec_json`` and its hash (:func:`_spec_entry`)."""
+    return _spec_entry(spec_json)[:2]
+
+
 def _spec(spec_json: str) -> Spec:
-    return _spec_and_hash(spec_json)[0]
+    return _spec_entry(spec_json)[0]
+
+
+@functools.lru_cache(maxsize=4096)
+def _point_json(point: tuple[int, ...]) -> str:
+    """A sweep point as a cell file's attribute (JSON list)."""
+    return json.dumps(list(point))
 
 
 def make_data(spec: Spec, model_point: tuple[int, ...], run: int):
@@ -149,9 +169,14 @@ def _simulated(spec: Spec, model_point: tuple[int, ...], run: int, spec_hash: st
     from ..simulate import simulate_arrays
     from .model_cache import cell_model
 
-    model_ss, sim_ss = data_streams(spec.seed, model_point, run)
-    model = cell_model(spec, spec_hash or spec.hash, model_point, model_ss)
-    return model, simulate_arrays(model, np.random.default_rng(sim_ss))
+    seed = spec.seed
+    # the model stream is made only if the model is built (not for a copy of the point's)
+    model = cell_model(
+        spec, spec_hash or spec.hash, model_point, lambda: data_stream(seed, model_point, run, 0)
+    )
+    return model, simulate_arrays(
+        model, np.random.default_rng(data_stream(seed, model_point, run, 1))
+    )
 
 
 def cell_cost(spec: Spec, key: CellKey) -> float:
@@ -305,8 +330,8 @@ def written(ds: CellRecord | xr.Dataset) -> bool:
 
 
 def _run_cell(spec_json: str, key: CellKey) -> CellRecord:
-    spec, spec_hash = _spec_and_hash(spec_json)
-    ensure_plugins(spec.plugins, spec.import_path())
+    spec, spec_hash, import_path = _spec_entry(spec_json)
+    ensure_plugins(spec.plugins, import_path)
     t_start = time.perf_counter()
     try:
         if spec.data:  # observations from a file
@@ -333,8 +358,8 @@ def _run_cell(spec_json: str, key: CellKey) -> CellRecord:
         cell=key.name(spec),
         label=key.label,
         run=key.run,
-        model_point=json.dumps(list(key.model_point)),
-        filter_point=json.dumps(list(key.filter_point)),
+        model_point=_point_json(key.model_point),
+        filter_point=_point_json(key.filter_point),
         spec_hash=spec_hash,
     )
     return rec
@@ -434,8 +459,8 @@ def _truth_cell(
     scores, score_coords = collector.arrays()  # crps, crps_time, coverage, rank_hist
     variables: dict[str, Any] = {
         "nmse": nmse_value,
-        "rmse": ("time", rmse),
-        "ess": ("time", np.asarray(ess, dtype=float)),
+        "rmse": (("time",), rmse),
+        "ess": (("time",), np.asarray(ess, dtype=float)),
         "runtime": runtime,
         "n_collapsed": int(np.nansum(failed)) if failed is not None else 0,
         "failed": np.int8(bool(reason)),
@@ -461,4 +486,4 @@ def _truth_cell(
         variables["particles"] = (("kept_time", "particle", "state"), out.get("particles"))
         variables["log_weights"] = (("kept_time", "particle"), out.get("log_weights"))
         variables["truth_kept"] = (("kept_time", "state"), truth[_nearest(model.times, kept_time)])
-    return CellRecord(variables, coords)
+    return CellRecord.from_arrays(variables, coords)

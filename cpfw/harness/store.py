@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 from collections.abc import Mapping
 from datetime import UTC, datetime
@@ -35,8 +36,8 @@ from .classic_header import header_problem
 from .filter_coords import filter_coords
 from .integrity import seal, verify
 from .observed import PREDICTIVE, PREDICTIVE_TIME, add_predictive, data_attrs
-from .record import CellRecord, seal_record, write_record
-from .scoring import SCORES, add_scores
+from .record import CellRecord, write_sealed
+from .scoring import SCORES, CellIndex, add_scores
 from .spec import Spec
 
 __all__ = [
@@ -194,11 +195,12 @@ def cell_stem(spec: Spec, key: CellKey) -> str:
 
 def cell_path(out: str | Path, spec: Spec, key: CellKey) -> Path:
     """``out/cells/<stem>.nc`` (:func:`cell_stem`); always a direct child of ``out/cells``."""
-    cells = Path(out) / "cells"
-    path = cells / f"{cell_stem(spec, key)}.nc"
-    if path.parent != cells or path.name in (".", ".."):  # pragma: no cover - cell_stem's guarantee
-        raise StorageError(f"cell file name {path.name!r} would leave {cells}")
-    return path
+    name = f"{cell_stem(spec, key)}.nc"  # never "." or ".."
+    if os.sep in name or (
+        os.altsep and os.altsep in name
+    ):  # pragma: no cover - cell_stem's guarantee
+        raise StorageError(f"cell file name {name!r} would leave {Path(out) / 'cells'}")
+    return Path(os.fspath(out), "cells", name)  # one parse (two joins cost 3x, issue 23)
 
 
 def write_atomic(path: Path, payload: bytes | xr.Dataset) -> None:
@@ -213,9 +215,10 @@ def write_atomic(path: Path, payload: bytes | xr.Dataset) -> None:
 def write_cell(path: Path, ds: CellRecord | xr.Dataset) -> None:
     """Write a cell (a :class:`~.record.CellRecord` or a Dataset) with its checksums
     (:func:`.integrity.seal`) atomically: a record as a classic netCDF file without building a
-    Dataset (:func:`.record.write_record`), a Dataset through xarray."""
+    Dataset, sealed and encoded in one pass (:func:`.record.write_sealed`), a Dataset through
+    xarray."""
     if isinstance(ds, CellRecord):
-        write_record(path, seal_record(ds), note="finished cells are kept")
+        write_sealed(path, ds, note="finished cells are kept")
     else:
         write_atomic(path, seal(ds))
 
@@ -316,24 +319,16 @@ def assemble(spec: Spec, cells: Mapping[CellKey, xr.Dataset]) -> xr.Dataset:
     error = np.full(base, "cell missing", dtype=object)
     rmse = np.full(base + (time.size,), np.nan)
     ess = np.full(base + (time.size,), np.nan)
+    index = CellIndex(spec, time)  # cell_index and the time positions, memoised
     for key, c in cells.items():
-        own = spec.filter_dims(key.label)
-        idx: list = [labels.index(key.label), key.run]
-        for d in dims:
-            if d in spec.model_dims:
-                idx.append(key.model_point[spec.model_dims.index(d)])
-            elif d in own:
-                idx.append(key.filter_point[own.index(d)])
-            else:
-                idx.append(slice(None))
-        ix = tuple(idx)
+        ix = index(key)
         nmse[ix] = float(c["nmse"])
         runtime[ix] = float(c["runtime"])
         failed[ix] = int(c["failed"])
         collapsed[ix] = int(c["n_collapsed"])
         error[ix] = str(c["error"].values)
         if "time" in c.coords:
-            pos = np.searchsorted(time, np.round(c["time"].values, 12))
+            pos = index.positions(c["time"].values)
             rmse[ix][..., pos] = c["rmse"].values  # rmse[ix] is a view (basic indexing)
             ess[ix][..., pos] = c["ess"].values
     vdims = ("filter", "run", *dims)
@@ -354,7 +349,7 @@ def assemble(spec: Spec, cells: Mapping[CellKey, xr.Dataset]) -> xr.Dataset:
             **{d: _coord(spec.sweeps[d].values) for d in dims},
         },
     )
-    ds = add_scores(ds, spec, cells)  # crps, coverage, rank_hist, log_likelihood, ...
+    ds = add_scores(ds, spec, cells, index)  # crps, coverage, rank_hist, log_likelihood, ...
     if spec.data:  # observations from a file: the predictive scores
         ds = add_predictive(ds, spec, cells)
     ds = ds.assign_coords(filter_coords(spec))  # plugin, constraint, N, kernel along filter
