@@ -308,9 +308,13 @@ def run_cell_stored(
         return rec
     from .store import METRICS, cell_path, write_cell
 
-    write_cell(cell_path(out, _spec(spec_json), key), rec)
-    metrics = rec.subset([v for v in METRICS if v in rec])
-    metrics.attrs[WRITTEN] = 1
+    write_cell(cell_path(out, _spec(spec_json), key, rec.attrs.get("cell")), rec)
+    # the metrics alone, the record's own variables (it is not used again: no copies)
+    data = {v: rec.data_vars[v] for v in METRICS if v in rec.data_vars}
+    dims = {d for v in data.values() for d in v.dims}
+    metrics = CellRecord._of(
+        data, {c: v for c, v in rec.coords.items() if c in dims}, {**rec.attrs, WRITTEN: 1}
+    )
     return metrics
 
 

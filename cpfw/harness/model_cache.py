@@ -71,7 +71,7 @@ def cell_model(
 
     from ..registry import get_registry
 
-    name, params = spec.model_params(model_point)
+    name = spec.model["name"]  # spec.model_params' name; its params only for a build
     # the factory too: a plugin registered again under the same name is another model
     key = (spec_hash, tuple(model_point), get_registry().get("models", name).factory)
     try:
@@ -80,6 +80,7 @@ def cell_model(
         key, blob = None, None
     if blob:
         return pickle.loads(blob)
+    _, params = spec.model_params(model_point)
     if callable(model_ss):
         model_ss = model_ss()
     gen = np.random.default_rng(model_ss)

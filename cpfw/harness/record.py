@@ -172,6 +172,8 @@ class CellRecord:
                 if len(dims) != values.ndim:
                     raise ValueError(f"dims {dims} do not match the shape {values.shape}")
                 made[name] = CellVar._checked(dims, values, {})
+            elif isinstance(value, float | int | str | np.generic):  # a scalar: dims ()
+                made[name] = CellVar._checked((), np.asarray(value), {})
             else:
                 made[name] = _var(value)
         axes = {}

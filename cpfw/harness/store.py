@@ -178,12 +178,13 @@ def prepare_dir(out: str | Path, spec: Spec) -> Path:
 _PLAIN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.=+-]{0,119}")
 
 
-def cell_stem(spec: Spec, key: CellKey) -> str:
+def cell_stem(spec: Spec, key: CellKey, name: str | None = None) -> str:
     """The file-name stem of a cell: ``key.name(spec)`` when it is a plain name of at most 120
     characters, else its sanitised first 80 characters, ``~`` and 16 hex digits of a SHA-256 of
     the key. The stem never holds a path separator and stays far below the 255-byte name limit.
+    ``name``: ``key.name(spec)`` when the caller has it (a cell's ``cell`` attribute).
     """
-    name = key.name(spec)
+    name = key.name(spec) if name is None else name
     if _PLAIN.fullmatch(name) and ".." not in name:
         return name
     dims = spec.model_dims + spec.filter_dims(key.label)
@@ -193,9 +194,10 @@ def cell_stem(spec: Spec, key: CellKey) -> str:
     return f"{slug}~{digest}"
 
 
-def cell_path(out: str | Path, spec: Spec, key: CellKey) -> Path:
-    """``out/cells/<stem>.nc`` (:func:`cell_stem`); always a direct child of ``out/cells``."""
-    name = f"{cell_stem(spec, key)}.nc"  # never "." or ".."
+def cell_path(out: str | Path, spec: Spec, key: CellKey, name: str | None = None) -> Path:
+    """``out/cells/<stem>.nc`` (:func:`cell_stem`, ``name`` its ``key.name(spec)`` if the caller
+    has it); always a direct child of ``out/cells``."""
+    name = f"{cell_stem(spec, key, name)}.nc"  # never "." or ".."
     if os.sep in name or (
         os.altsep and os.altsep in name
     ):  # pragma: no cover - cell_stem's guarantee
