@@ -9,7 +9,9 @@ register-blocked micro-kernel over it: an ``MR`` x ``16 NV`` block of C held in 
 one broadcast of A and ``NV`` loads of B per step k (B row-major, its columns the vector lanes,
 the last panel masked), K in blocks of ``KC`` so that the B panel stays in L1. A last panel of at
 most ``NARROW`` columns (N = 100: 48 + 48 + 4) is computed with the last full panel, its 8 rows x
-4 columns in two vectors, instead of 8 masked vectors with 4 of 16 lanes each.
+4 columns in two vectors, instead of 8 masked vectors with 4 of 16 lanes each. For an A larger
+than ``AHEAD_BYTES`` (d = 1600's, which does not stay in L2) a full panel's call prefetches the A
+block of the next call into L1 while it runs (one line every two steps k).
 
 The micro-kernel is written as LLVM vector IR (``<16 x float>`` and ``llvm.fma``) through a numba
 intrinsic, so it compiles where numba compiles, cached with the kernel. Every C entry is one
@@ -45,6 +47,10 @@ _W = 16 * NV
 #: :func:`_micro_kernel`) rather than in masked 16-lane vectors: N = 100 leaves 4 columns, which
 #: in a masked vector took a fifth of the product's time (d = 400, measured).
 NARROW = 4
+#: Packed A above this size (bytes) runs the full panels with the next call's A block prefetched:
+#: such an A does not stay in the L2 (1 MiB a core here) between calls. Measured, the two products
+#: of d = 1600 (6.1 MB each) 0.93x with the prefetch, those of d = 400 (0.38 MB) 1.02x, so not there.
+AHEAD_BYTES = 1 << 20
 
 _F32 = ir.FloatType()
 _I64 = ir.IntType(64)
@@ -74,12 +80,16 @@ def _host_has_avx512() -> bool:
 AVAILABLE = _host_has_avx512()
 
 
-def _micro_kernel(nv: int, masked: bool, accumulate: bool, narrow: bool = False):
+def _micro_kernel(
+    nv: int, masked: bool, accumulate: bool, narrow: bool = False, ahead: bool = False
+):
     """The intrinsic C[0:MR, 0:16 nv] (=|+=) Ap[0:K, 0:MR]^T B[0:K, 0:16 nv].
 
     Arguments (all intp): addresses of Ap (K x MR floats, K-major), B and C (row strides ``ldb``
-    and ``ldc`` floats), K, ldb, ldc and ``mask``: with ``masked``, the lanes of the last vector
-    that exist (bit l for lane l); ``accumulate`` starts from C instead of 0.
+    and ``ldc`` floats), K, ldb, ldc, ``mask``: with ``masked``, the lanes of the last vector
+    that exist (bit l for lane l), and ``pf``: with ``ahead``, the A block of the next call,
+    prefetched into L1 (a hint only: the results do not depend on it), else unused;
+    ``accumulate`` starts from C instead of 0.
 
     With ``narrow`` (and not ``masked``), the kernel also computes the t <= NARROW columns
     C[0:MR, 16 nv : 16 nv + t] after the panel (``mask``: bit c for column c < t), in two
@@ -89,11 +99,11 @@ def _micro_kernel(nv: int, masked: bool, accumulate: bool, narrow: bool = False)
     """
 
     @intrinsic
-    def kernel(typingctx, ap, b, c, k, ldb, ldc, mask):
-        sig = types.void(*(types.intp,) * 7)
+    def kernel(typingctx, ap, b, c, k, ldb, ldc, mask, pf):
+        sig = types.void(*(types.intp,) * 8)
 
         def codegen(context, builder, signature, args):
-            ap_, b_, c_, k_, ldb_, ldc_, mask_ = args
+            ap_, b_, c_, k_, ldb_, ldc_, mask_, pf_ = args
             # typed-pointer style (float*, <16 x float>*), which llvmlite prints as ``ptr``
             # where LLVM has only opaque pointers: the same IR for old and new numba
             fptr, vptr = _F32.as_pointer(), _VEC.as_pointer()
@@ -188,6 +198,16 @@ def _micro_kernel(nv: int, masked: bool, accumulate: bool, narrow: bool = False)
                 for v in range(nv)
             ]
             arow = builder.mul(kk, ir.Constant(_I64, MR))
+            if ahead:
+                i8p = ir.IntType(8).as_pointer()
+                prefetch = cgutils.get_or_insert_function(
+                    mod,
+                    ir.FunctionType(ir.VoidType(), [i8p, _I32, _I32, _I32]),
+                    "llvm.prefetch.p0" if str(i8p) == "ptr" else "llvm.prefetch.p0i8",
+                )
+                nxt = builder.gep(builder.inttoptr(pf_, fptr), [arow])  # read, into L1, data
+                hint = [ir.Constant(_I32, v) for v in (0, 3, 1)]
+                builder.call(prefetch, [builder.bitcast(nxt, i8p), *hint])
             splat = ir.Constant(ir.VectorType(_I32, 16), [0] * 16)
             new = []
             for r in range(MR):
@@ -257,6 +277,11 @@ _tail3 = _micro_kernel(3, True, False)
 _tail3_acc = _micro_kernel(3, True, True)
 _full_narrow = _micro_kernel(NV, False, False, narrow=True)
 _full_narrow_acc = _micro_kernel(NV, False, True, narrow=True)
+# the same with the next call's A prefetched, for an A larger than AHEAD_BYTES
+_full_ahead = _micro_kernel(NV, False, False, ahead=True)
+_full_acc_ahead = _micro_kernel(NV, False, True, ahead=True)
+_full_narrow_ahead = _micro_kernel(NV, False, False, narrow=True, ahead=True)
+_full_narrow_acc_ahead = _micro_kernel(NV, False, True, narrow=True, ahead=True)
 
 
 def pack_rows(A: np.ndarray) -> np.ndarray:
@@ -307,35 +332,55 @@ def gemm_packed(Ap, B, C):
     # a last panel of at most NARROW columns goes with the last full one (_micro_kernel, narrow)
     narrow = nfull > 0 and 0 < rem <= NARROW
     panels = nfull + (rem > 0 and not narrow)
+    ahead = nb * K * MR * 4 > AHEAD_BYTES
     for first in range(0, nb, MC):  # row chunks: the chunk of C stays in L2
         for k0 in range(0, K, KC):
             kc = min(KC, K - k0)
             for j in range(panels):
                 pb = b0 + (k0 * ldb + j * _W) * 4
-                for blk in range(first, min(nb, first + MC)):
+                last = min(nb, first + MC)
+                for blk in range(first, last):
                     pa = a0 + (blk * K + k0) * MR * 4
+                    # the next call's A block: the next row block, else the chunk's first one
+                    # for the next panel, else for the next K block
+                    nxt, knxt = blk + 1, k0
+                    if nxt == last:
+                        nxt = first
+                        if j + 1 == panels and k0 + KC < K:
+                            knxt = k0 + KC
+                    pf = a0 + (nxt * K + knxt) * MR * 4
                     pc = c0 + (blk * MR * ldc + j * _W) * 4
                     if narrow and j == nfull - 1:
-                        if k0 == 0:
-                            _full_narrow(pa, pb, pc, kc, ldb, ldc, mask)
+                        if ahead:
+                            if k0 == 0:
+                                _full_narrow_ahead(pa, pb, pc, kc, ldb, ldc, mask, pf)
+                            else:
+                                _full_narrow_acc_ahead(pa, pb, pc, kc, ldb, ldc, mask, pf)
+                        elif k0 == 0:
+                            _full_narrow(pa, pb, pc, kc, ldb, ldc, mask, pf)
                         else:
-                            _full_narrow_acc(pa, pb, pc, kc, ldb, ldc, mask)
+                            _full_narrow_acc(pa, pb, pc, kc, ldb, ldc, mask, pf)
                     elif j < nfull:
-                        if k0 == 0:
-                            _full(pa, pb, pc, kc, ldb, ldc, 0)
+                        if ahead:
+                            if k0 == 0:
+                                _full_ahead(pa, pb, pc, kc, ldb, ldc, 0, pf)
+                            else:
+                                _full_acc_ahead(pa, pb, pc, kc, ldb, ldc, 0, pf)
+                        elif k0 == 0:
+                            _full(pa, pb, pc, kc, ldb, ldc, 0, pf)
                         else:
-                            _full_acc(pa, pb, pc, kc, ldb, ldc, 0)
+                            _full_acc(pa, pb, pc, kc, ldb, ldc, 0, pf)
                     elif tv == 1:
                         if k0 == 0:
-                            _tail1(pa, pb, pc, kc, ldb, ldc, mask)
+                            _tail1(pa, pb, pc, kc, ldb, ldc, mask, pf)
                         else:
-                            _tail1_acc(pa, pb, pc, kc, ldb, ldc, mask)
+                            _tail1_acc(pa, pb, pc, kc, ldb, ldc, mask, pf)
                     elif tv == 2:
                         if k0 == 0:
-                            _tail2(pa, pb, pc, kc, ldb, ldc, mask)
+                            _tail2(pa, pb, pc, kc, ldb, ldc, mask, pf)
                         else:
-                            _tail2_acc(pa, pb, pc, kc, ldb, ldc, mask)
+                            _tail2_acc(pa, pb, pc, kc, ldb, ldc, mask, pf)
                     elif k0 == 0:
-                        _tail3(pa, pb, pc, kc, ldb, ldc, mask)
+                        _tail3(pa, pb, pc, kc, ldb, ldc, mask, pf)
                     else:
-                        _tail3_acc(pa, pb, pc, kc, ldb, ldc, mask)
+                        _tail3_acc(pa, pb, pc, kc, ldb, ldc, mask, pf)

@@ -3,7 +3,8 @@
 Against the exact (float64) product within the sequential float32 bound, for shapes that take
 every path of the driver: rows not a multiple of the block, K across several K blocks and row
 chunks, the last panel of 1, 2 or 3 vectors (masked), a narrow last panel of 1 to 4 columns
-computed with the last full panel (``NARROW``), a panel-free N < 16, K = 1 and K = 0.
+computed with the last full panel (``NARROW``), a packed A above ``AHEAD_BYTES`` (the calls that
+prefetch the next A block), a panel-free N < 16, K = 1 and K = 0.
 Each entry must be one chain of fused multiply-adds over k in order: checked against the chain
 computed in float64 (a product of two float32 is exact in float64), and through its
 consequence, that a column of C depends only on its own column of B.
@@ -29,6 +30,7 @@ SHAPES = [
     (21, 70, 49),  # a narrow tail of 1 column, rows padded, two K blocks
     (30, 130, 99),  # a narrow tail of 3 columns after two full panels
     (300, 64, 96),  # 38 blocks (three chunks), exactly one K block, two full panels
+    (520, 520, 100),  # A of 1.08 MB, above AHEAD_BYTES: the prefetching calls, a narrow tail
 ]
 
 
@@ -71,6 +73,7 @@ def test_the_narrow_tails_take_the_fused_panel():
     the driver computes with the last full panel (so the chain test covers that path)."""
     tails = {n % (16 * sg.NV) for _, _, n in SHAPES if n >= 16 * sg.NV}
     assert {1, 2, 3, 4} <= tails and sg.NARROW == 4
+    assert max(-(-m // sg.MR) * sg.MR * k * 4 for m, k, _ in SHAPES) > sg.AHEAD_BYTES
 
 
 def test_empty_inner_dimension_gives_zeros():
