@@ -563,15 +563,22 @@ def sealed_bytes(rec: CellRecord) -> bytes | None:
                 float_at.append(len(key))
                 char, data = "d", None  # digest and bytes below, with the other floats
                 digests[name] = None
-            else:
-                digests[name] = values_digest(a)
-                if a.dtype == np.int8:
+            elif kind in "iu":  # values_digest's integers, inline: kind "i", the int64 bytes
+                if kind == "i" and a.dtype.itemsize == 1:  # int8
                     char, data = "b", a.tobytes()
-                elif kind in "iu":
-                    if a.size and (a.min() < _INT32.min or a.max() > _INT32.max):
+                else:
+                    if a.ndim == 0:
+                        if not _INT32.min <= int(a) <= _INT32.max:
+                            return None
+                    elif a.size and (a.min() < _INT32.min or a.max() > _INT32.max):
                         return None
                     char, data = "i", a.astype(_I4).tobytes()
-                elif kind in "OUS":
+                h = hashlib.sha256(_digest_head("i", a.shape))
+                h.update(a.astype(np.int64, copy=False).tobytes())
+                digests[name] = h.hexdigest()
+            else:
+                digests[name] = values_digest(a)
+                if kind in "OUS":
                     if any(not isinstance(s, str) for s in a.ravel().tolist()):
                         return None
                     chars, n = _chars(a)
