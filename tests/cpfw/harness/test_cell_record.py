@@ -235,6 +235,9 @@ def test_one_pass_sealing_writes_the_bytes_of_seal_then_encode():
     other["labels"] = ("state", np.array(["xy", "z"], dtype=object))
     other["odd"] = (("state", "time"), np.arange(6.0).reshape(2, 3))
     other.attrs["cell"] = "PF__run0003__with_a_longer_name"
+    other["u16"] = ("state", np.array([1, 65535], dtype=np.uint16))
+    other["neg"] = np.int64(-(2**31))
+    other["i16"] = (("state", "time"), np.arange(-3, 3, dtype=np.int16).reshape(2, 3))
     small = {
         "seed": 2,
         "n_runs": 2,
@@ -252,13 +255,20 @@ def test_one_pass_sealing_writes_the_bytes_of_seal_then_encode():
     resealed = seal_record(_record())
     narrow = _record()
     narrow["f32"] = ("time", np.arange(3, dtype=np.float32))
+    too_small = _record()
+    too_small["neg"] = np.int64(-(2**31) - 1)  # below int32: netCDF4 (None) as the two steps
+    flags = _record()
+    flags["ok"] = ("state", np.array([True, False]))  # bool: no classic type either
     cases = [rec, other, rec, *cells_, with_attrs, resealed, _record(big=2**40), narrow]
+    cases += [too_small, flags]
     assert "particles" in cells_[2] and int(cells_[-1]["failed"]) == 1
     for case in cases:
         want = record_bytes(seal_record(case))
         assert sealed_bytes(case) == want
     assert record_bytes(seal_record(_record(big=2**40))) is None
     assert record_bytes(seal_record(narrow)) is None
+    assert record_bytes(seal_record(too_small)) is None and record_bytes(seal_record(flags)) is None
+    assert record_bytes(seal_record(other)) is not None
     assert sealed_bytes(rec) != sealed_bytes(other)
 
 
