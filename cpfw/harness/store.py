@@ -202,7 +202,7 @@ def cell_path(out: str | Path, spec: Spec, key: CellKey, name: str | None = None
         os.altsep and os.altsep in name
     ):  # pragma: no cover - cell_stem's guarantee
         raise StorageError(f"cell file name {name!r} would leave {Path(out) / 'cells'}")
-    return Path(os.fspath(out), "cells", name)  # one parse (two joins cost 3x, issue 23)
+    return Path(os.fspath(out), "cells", name)  # one parse (two joins cost twice as much)
 
 
 def write_atomic(path: Path, payload: bytes | xr.Dataset) -> None:
