@@ -32,7 +32,7 @@ import xarray as xr
 from ..rng import keyed_seed_sequence
 from ..scores import ScoreCollector
 from ..threads import default_threads
-from .record import CellRecord
+from .record import CellRecord, RecordBatch
 from .spec import Spec
 from .warmup import warm_up
 
@@ -323,8 +323,9 @@ def run_cells_stored(
 ) -> list[tuple[CellKey, CellRecord]]:
     """:func:`run_cell_stored` of each of ``keys`` in turn (one task of a worker process: a few
     small cells per round trip, docs/performance.md#per-cell-overhead); each cell's file is
-    written as soon as it is computed."""
-    return [(key, run_cell_stored(spec_json, key, threads, out)) for key in keys]
+    written as soon as it is computed. A :class:`~.record.RecordBatch`: it goes back to the
+    parent pickled by columns."""
+    return RecordBatch((key, run_cell_stored(spec_json, key, threads, out)) for key in keys)
 
 
 def written(ds: CellRecord | xr.Dataset) -> bool:

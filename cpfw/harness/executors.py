@@ -398,22 +398,39 @@ def cell_batches(spec_json: str, keys: Sequence[CellKey], workers: int) -> list[
     """``keys`` (in their order) cut into the tasks of a pool of ``workers`` processes.
 
     Consecutive small cells are grouped, at most :data:`BATCH_CELLS` to a task and with at
-    least eight tasks a worker (so no worker idles long at the end); a big cell is a task alone.
-    A task's round trip (pickling, queues, the pool's threads) costs about 1 ms of CPU on a
-    process pool and more on dask (docs/performance.md#per-cell-overhead). The grouping
-    changes no number."""
+    least eight tasks a worker; a big cell is a task alone. A task's round trip (pickling,
+    queues, the pool's threads) costs about 1 ms of CPU on a process pool and more on dask
+    (docs/performance.md#per-cell-overhead). The last tasks get smaller (guided scheduling,
+    docs/performance.md#per-cell-round-6-pool): once fewer than ``2 workers size`` small cells
+    are left, a task takes a ``2 workers``-th of those left, down to an eighth of the full
+    size (at least two cells), so that the workers end within a few cells of each other instead of up to a whole
+    task apart. The grouping changes no number."""
     spec = _spec(spec_json)
-    size = max(1, min(BATCH_CELLS, len(keys) // (8 * max(1, int(workers)))))
+    w = max(1, int(workers))
+    size = max(1, min(BATCH_CELLS, len(keys) // (8 * w)))
+    costs: dict[tuple, float] = {}  # a cell's cost does not depend on its run
+    small = []
+    for key in keys:
+        point = (key.label, key.model_point, key.filter_point)
+        if point not in costs:
+            costs[point] = cell_cost(spec, key)
+        small.append(size > 1 and costs[point] <= SMALL_CELL_COST)
+    left = sum(small)  # small cells not yet in a task
+    floor = min(size, max(2, size // 8))
     batches: list[list[CellKey]] = []
     group: list[CellKey] = []
-    for key in keys:
-        if size > 1 and cell_cost(spec, key) <= SMALL_CELL_COST:
-            group.append(key)
-            if len(group) == size:
-                batches.append(group)
-                group = []
+    target = 0
+    for key, is_small in zip(keys, small, strict=True):
+        if not is_small:
+            batches.append([key])
             continue
-        batches.append([key])
+        if not group:
+            target = min(size, max(floor, -(-left // (2 * w))))
+        group.append(key)
+        if len(group) == target:
+            batches.append(group)
+            left -= len(group)
+            group = []
     if group:
         batches.append(group)
     return batches

@@ -34,6 +34,7 @@ from .integrity import file_digest, values_digest
 __all__ = [
     "CellVar",
     "CellRecord",
+    "RecordBatch",
     "seal_record",
     "record_bytes",
     "sealed_bytes",
@@ -633,3 +634,78 @@ def write_sealed(path, rec: CellRecord, note: str = "") -> None:
 
     data = sealed_bytes(rec)
     write_atomic(path, data if data is not None else seal_record(rec).to_dataset(), note=note)
+
+
+class RecordBatch(list):
+    """The ``[(key, CellRecord), ...]`` of one worker task, pickled by columns.
+
+    A worker sends its task's records back to the parent in one pickle. Numpy's own pickle of
+    each record's 18 small arrays, one by one, was most of a worker's time between two tasks
+    (about 9 ms of CPU for 25 small cells) and the parent's loading 3-4 ms (issue 23, round 6;
+    docs/performance.md#per-cell-round-6-pool). Here the records of the same layout (variable
+    names, dims, types and shapes, no variable attributes) are stacked into one array a variable,
+    and unpickled as views of those arrays (each cell its own row); any other record is pickled
+    as it is. Unpickling gives a plain list of the same pairs in the same order, the same
+    dims, types, values (bit for bit) and attributes.
+    """
+
+    __slots__ = ()
+
+    def __reduce__(self):
+        return _batch_unpacked, (_batch_packed(self),)
+
+
+def _stacking(rec: CellRecord) -> tuple | None:
+    """The stacking signature of ``rec`` (None: pickle it as it is)."""
+    sig = []
+    for group in (rec.data_vars, rec.coords):
+        for name, v in group.items():
+            dt = v.values.dtype
+            if v.attrs or dt.hasobject or dt.fields is not None or dt.subdtype is not None:
+                return None
+            sig.append((name, v.dims, dt.str, v.values.shape))
+        sig.append(None)  # the end of the data variables, then of the coordinates
+    return tuple(sig)
+
+
+def _batch_packed(items: list) -> tuple[list, list]:
+    """``items`` as ([(layout, positions, keys, attrs, columns)], [(position, key, record)])."""
+    groups: dict[tuple, list[int]] = {}
+    loose = []
+    for i, (key, rec) in enumerate(items):
+        sig = _stacking(rec)
+        if sig is None:
+            loose.append((i, key, rec))
+        else:
+            groups.setdefault(sig, []).append(i)
+    packed = []
+    for sig, where in groups.items():
+        recs = [items[i][1] for i in where]
+        rows = [[v.values for g in (r.data_vars, r.coords) for v in g.values()] for r in recs]
+        columns = [np.stack(col) for col in zip(*rows, strict=True)]
+        packed.append((sig, where, [items[i][0] for i in where], [r.attrs for r in recs], columns))
+    return packed, loose
+
+
+def _batch_unpacked(parts: tuple[list, list]) -> list:
+    """The list of pairs of :func:`_batch_packed`."""
+    packed, loose = parts
+    n = sum(len(p[1]) for p in packed) + len(loose)
+    out: list = [None] * n
+    for sig, where, keys, attrs, columns in packed:
+        split = sig.index(None)
+        names = [e for e in sig if e is not None]
+        for j, i in enumerate(where):
+            made = [
+                CellVar._checked(entry[1], col[j, ...], {})
+                for entry, col in zip(names, columns, strict=True)
+            ]
+            rec = CellRecord._of(
+                {e[0]: v for e, v in zip(names[:split], made[:split], strict=True)},
+                {e[0]: v for e, v in zip(names[split:], made[split:], strict=True)},
+                attrs[j],
+            )
+            out[i] = (keys[j], rec)
+    for i, key, rec in loose:
+        out[i] = (key, rec)
+    return out

@@ -309,3 +309,47 @@ def test_from_arrays_makes_the_record_the_constructor_makes():
             CellRecord(bad, {})
     with pytest.raises(ValueError, match="do not match the shape"):
         CellRecord.from_arrays({}, {"time": np.zeros((2, 2))})
+
+
+def test_a_record_batch_unpickles_to_the_same_pairs_bit_for_bit():
+    """A worker's task goes back pickled by columns (RecordBatch): records of one layout stacked,
+    any other (a variable attribute, an object array) as it is; the same pairs come back in
+    their order, with the same dims, types, values (NaN payloads, -0.0) and attributes."""
+    import pickle
+
+    from cpfw.harness.record import RecordBatch
+
+    def rec(i: int, **extra) -> CellRecord:
+        r = _record(big=i)
+        r["nmse"] = np.float64(-0.0) if i == 1 else np.float64(i) / 7
+        r["rmse"] = ("time", np.array([i, np.nan, -0.0]))
+        for name, value in extra.items():
+            r[name] = value
+        r.attrs["run"] = i
+        return r
+
+    payload = np.array([np.nan]).view(np.uint64) ^ np.uint64(5)  # a NaN with a payload
+    items = [
+        ("a", rec(0)),
+        ("b", rec(1, error="ValueError: bad\nline two")),  # a longer text: another layout
+        ("c", rec(2)),
+        ("d", rec(3, extra=("time", np.array([1.0, 2.0, 3.0]), {"units": "s"}))),  # var attrs
+        ("e", rec(4, objects=("time", np.array([1, "x", None], dtype=object)))),
+        ("f", rec(5, runtime=payload.view(np.float64).reshape(()))),
+    ]
+    back = pickle.loads(pickle.dumps(RecordBatch(items), protocol=pickle.HIGHEST_PROTOCOL))
+    assert type(back) is list and [k for k, _ in back] == [k for k, _ in items]
+    for (_, a), (_, b) in zip(items, back, strict=True):
+        assert a.attrs == b.attrs and list(a.data_vars) == list(b.data_vars)
+        assert list(a.coords) == list(b.coords)
+        for name, v in a.variables().items():
+            w = b.variables()[name]
+            assert (w.dims, w.values.dtype, w.values.shape, w.attrs) == (
+                v.dims, v.values.dtype, v.values.shape, v.attrs
+            ), name  # fmt: skip
+            if v.values.dtype.hasobject:
+                assert v.values.tolist() == w.values.tolist()
+            else:
+                assert v.values.tobytes() == w.values.tobytes(), name
+    back[0][1]["rmse"].values[0] = 99.0  # a cell's arrays are its own
+    assert back[2][1]["rmse"].values[0] == 2.0

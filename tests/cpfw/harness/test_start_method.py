@@ -230,3 +230,25 @@ def test_small_cells_go_to_workers_in_batches_and_big_ones_alone():
         assert all(len(b) == 1 for b in batches if b[0].label == "big")
         assert max(len(b) for b in batches if b[0].label == "small") == size
         assert all(b[0].label == b[-1].label for b in batches)
+
+
+def test_the_last_batches_get_smaller_so_the_workers_end_together():
+    """Guided scheduling (docs/performance.md#per-cell-round-6-pool): full tasks while many
+    small cells are left, then tasks of a 2 workers-th of those left, down to an eighth of the
+    full size; every cell once, in its order. Taken greedily by two equal workers, the two end
+    within the last task's cells of each other."""
+    from cpfw.harness import cell_keys, load_spec
+    from cpfw.harness.executors import cell_batches
+
+    spec = load_spec({"seed": 0, "n_runs": 400, "model": {"name": "linear_gaussian", "n_obs": 5},
+                      "filters": {"PF": {"filter": "bootstrap", "N": 50}}})  # fmt: skip
+    keys = cell_keys(spec)
+    batches = cell_batches(spec.to_json(), keys, 2)
+    sizes = [len(b) for b in batches]
+    assert [k for b in batches for k in b] == keys
+    assert sizes[0] == 25 and sizes == sorted(sizes, reverse=True)  # 400 // (8 tasks x 2)
+    assert min(sizes) == 3 and sizes.count(25) == 13  # full until fewer than 100 are left
+    ends = [0, 0]  # each task to the worker that is free first, a cell a unit of time
+    for n in sizes:
+        ends[ends.index(min(ends))] += n
+    assert abs(ends[0] - ends[1]) <= sizes[-1] < 25
