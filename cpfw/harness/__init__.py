@@ -28,13 +28,21 @@ from .._fileio import ensure_dir
 from ..errors import ParameterError, StorageWarning
 from ..threads import check_threads
 from ..validation import check_memory
-from .cells import CellKey, cell_cost, ensure_plugins, make_data, make_filter_for, written
+from .cells import (
+    CellKey,
+    cell_cost,
+    ensure_plugins,
+    keeps_particles,
+    make_data,
+    make_filter_for,
+    written,
+)
 from .executors import EXECUTORS, run_cells
 from .integrity import seal
 from .lock import DirLock
 from .progress import Progress
 from .provenance import code_provenance, provenance_attrs
-from .spec import Spec, SpecError, load_spec
+from .spec import KEEP_CHOICES, Spec, SpecError, load_spec
 from .store import (
     METRICS,
     SpecMismatchError,
@@ -150,8 +158,9 @@ def validate(spec: Spec, stream: TextIO | None = None) -> None:
     configuration (run 0 streams), so a bad value fails at once with the key and line named. A
     sweep of more than FULL_CHECK points is built value by value (each value of each dim once;
     a line on ``stream`` says so); a combination that fails is then a failed cell. Also refused
-    here: a ``plugins`` module that does not import, and ``particle_times`` beyond a model's
-    n_obs."""
+    here: a ``plugins`` module that does not import, ``particle_times`` beyond a model's
+    n_obs, and ``keep = "particles"`` when no filter of the spec has particles (all Gaussian:
+    :func:`~cpfw.harness.cells.keeps_particles`)."""
     from ..references import add_search_path
 
     _check_size(spec)
@@ -207,6 +216,7 @@ def validate(spec: Spec, stream: TextIO | None = None) -> None:
                 f"(indices run 1..{model.n_obs}) {spec.locate(path)}",
             )
     mp0 = model_points[0]
+    without_particles: dict[str, str] = {}  # label -> plugin, of the filters that have none
     for label in spec.filters:
         cfg = spec.filters[label]
         sizes = [len(spec.sweeps[d].values) for d in spec.filter_dims(label)]
@@ -219,7 +229,7 @@ def validate(spec: Spec, stream: TextIO | None = None) -> None:
             )
         for fp in points:
             try:
-                make_filter_for(spec, CellKey(label, mp0, fp, 0), first_model)
+                filt = make_filter_for(spec, CellKey(label, mp0, fp, 0), first_model)
             except ParameterError as exc:
                 if isinstance(exc, SpecError):
                     raise
@@ -230,6 +240,18 @@ def validate(spec: Spec, stream: TextIO | None = None) -> None:
                 else:  # a parameter the spec does not set (e.g. model): the filter's table
                     path = ("filters", label)
                 raise SpecError(".".join(path), f"{exc} {spec.locate(path)}") from None
+            if pt and not keeps_particles(filt):
+                without_particles[label] = str(cfg.get("filter", getattr(filt, "name", "?")))
+    if pt and len(without_particles) == len(spec.filters):
+        path = ("output", "keep")
+        which = ", ".join(f"{label} ({plugin})" for label, plugin in without_particles.items())
+        raise SpecError(
+            ".".join(path),
+            "'particles' keeps the particles of particle and ensemble filters, and no filter "
+            f"of this spec has any: {which}; accepted: {', '.join(KEEP_CHOICES)} ('estimates' "
+            "keeps their mean and var), or add a particle or ensemble filter "
+            f"{spec.locate(path)}",
+        )
 
 
 def _dry_model(spec: Spec, mp):

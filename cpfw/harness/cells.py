@@ -46,6 +46,7 @@ __all__ = [
     "data_stream",
     "filter_stream",
     "ensure_plugins",
+    "keeps_particles",
 ]
 
 
@@ -248,8 +249,9 @@ def _divergence(spec: Spec, model, y: np.ndarray, truth: np.ndarray | None, mean
     return divergence_reason(mean, model.times[1:], bound, user is not None)
 
 
-def _takes_step_callback(filt: Any) -> bool:
-    """Whether ``filt.batch_filter`` accepts ``step_callback=`` (FilterBase does; a plugin may not)."""
+def _takes(filt: Any, name: str) -> bool:
+    """Whether ``filt.batch_filter`` accepts the keyword ``name`` (FilterBase takes
+    ``keep_particles`` and ``step_callback``; a plugin's ``batch_filter(zs)`` may not)."""
     import inspect
 
     from ..references import cached_signature
@@ -259,9 +261,26 @@ def _takes_step_callback(filt: Any) -> bool:
     if sig is None:
         return False
     params = sig.parameters
-    return "step_callback" in params or any(
-        p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()
-    )
+    return name in params or any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+
+
+def _takes_step_callback(filt: Any) -> bool:
+    """Whether ``filt.batch_filter`` accepts ``step_callback=`` (FilterBase does; a plugin may not)."""
+    return _takes(filt, "step_callback")
+
+
+def keeps_particles(filt: Any) -> bool:
+    """Whether ``filt`` can keep ``particles`` and ``log_weights`` at chosen times (the spec's
+    ``keep = "particles"``): a particle filter its weighted particles, an ensemble filter (EnKF,
+    ETKF, LETKF, filterpy's EnKF) its members with equal weights 1/N. A Gaussian filter (Kalman,
+    EKF, UKF) has none: its cells keep ``mean`` and ``var`` only. A
+    :class:`~cpfw.filtering.FilterBase` filter keeps them when it overrides ``_kept``; another
+    filter when its ``batch_filter`` takes ``keep_particles``."""
+    from ..filtering import FilterBase
+
+    if not _takes(filt, "keep_particles"):
+        return False
+    return not isinstance(filt, FilterBase) or type(filt)._kept is not FilterBase._kept
 
 
 def run_cell(spec_json: str, key: CellKey, threads: int = 1) -> xr.Dataset:
@@ -443,7 +462,10 @@ def _truth_cell(
     t0 = time.perf_counter()
     filt = make_filter_for(spec, key, model)
     kp = spec.output.get("particle_times") if keep == "particles" else None
-    extra = {"keep_particles": kp} if kp else {}  # a plugin's batch_filter(zs) is enough
+    # a filter without particles (Kalman, EKF, UKF) is not asked for them: its cell keeps its
+    # mean and var, no particle variables (a plugin's batch_filter(zs) is enough)
+    kp = kp if kp and keeps_particles(filt) else None
+    extra = {"keep_particles": kp} if kp else {}
     if _takes_step_callback(filt):
         extra["step_callback"] = collector
     # else: a third-party filter without the hook gets no calibration scores (NaN), no error
@@ -484,7 +506,7 @@ def _truth_cell(
         variables["mean"] = (("time", "state"), mean)
         variables["var"] = (("time", "state"), out.get("var"))
         variables["truth"] = (("time", "state"), truth_m)
-    if kp:
+    if kp and out.get("particles") is not None and out.get("log_weights") is not None:
         kept_time = out.get("kept_time")
         coords["kept_time"] = kept_time
         variables["particles"] = (("kept_time", "particle", "state"), out.get("particles"))

@@ -30,6 +30,7 @@ TOML layout::
     [output]
     keep = "estimates"                  # "metrics" | "estimates" | "particles"
     particle_times = [75]               # observation indices n (1..M), with keep = "particles"
+                                        # (particle and ensemble filters; a Kalman keeps none)
 
     [plot]                              # optional: what ``cpfw plot DIR`` draws (no effect on numbers)
     nmse_vs = "d_x"
