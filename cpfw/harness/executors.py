@@ -554,10 +554,14 @@ def _run_dask(
         owned += [client, cluster]
     try:
         import hashlib
+        import secrets
 
         if out is not None and not local and not workers_see(client, out):
             out = None  # the cells come back whole and the caller writes them
-        tag = hashlib.sha1(spec_json.encode()).hexdigest()[:10]
+        # the spec's digest names the tasks on the dashboard; the call's own token keeps a
+        # second run of the same spec on this client (another ``out``, say) from being given
+        # the first run's results, which the scheduler may still hold under the same key
+        tag = f"{hashlib.sha1(spec_json.encode()).hexdigest()[:10]}-{secrets.token_hex(4)}"
         try:
             n_workers = len(client.scheduler_info()["workers"])
         except Exception:  # noqa: BLE001 - an old scheduler: no batches

@@ -85,6 +85,39 @@ def test_a_netcdf_write_takes_no_scheduler_lock_with_a_client_active(tmp_path):
         assert not list((out2 / "cells").glob("*.nc"))
 
 
+def test_two_runs_of_one_spec_on_one_client_submit_tasks_of_their_own(tmp_path):
+    """A dask task's key names the spec and the cells, and also the call: a second run of the
+    same spec on the same client (to another folder, say) is not handed the first run's
+    results, which the scheduler can still hold under the key when the second run submits."""
+    distributed = pytest.importorskip("distributed")
+    spec = load_spec(SPEC)
+    keys = cell_keys(spec)[:2]
+    with distributed.Client(
+        processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None
+    ) as client:
+        submitted: list[str] = []
+        submit = client.submit
+
+        def recording(*args, **kwargs):
+            submitted.append(kwargs["key"])
+            return submit(*args, **kwargs)
+
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(client, "submit", recording)
+            first = dict(
+                run_cells(spec.to_json(), keys, client, out=prepare_dir(tmp_path / "a", spec))
+            )
+            n_first = len(submitted)
+            second = dict(run_cells(spec.to_json(), keys, client))
+    assert n_first >= 1 and len(submitted) == 2 * n_first
+    assert not set(submitted[:n_first]) & set(submitted[n_first:])
+    assert all(written(ds) for ds in first.values()) and not any(
+        written(ds) for ds in second.values()
+    )
+    for k in keys:
+        np.testing.assert_array_equal(first[k]["nmse"].values, second[k]["nmse"].values)
+
+
 def test_the_local_cluster_starts_its_workers_without_the_profiler(monkeypatch):
     """cpfw's LocalCluster is made with dask's worker profiler off (its 10 ms stack sampling cost
     a small cell about 7 ms of worker CPU, issue 23); the setting is dask's again afterwards."""
