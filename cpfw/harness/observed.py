@@ -18,7 +18,10 @@ file's times. Without a truth the scores are predictive (:mod:`cpfw.predictive`)
   (against 0 and 1), and ``innovation`` (time, obs);
 - ``ess`` (time), ``runtime``, ``failed`` (non-finite estimates), and with ``keep`` =
   "estimates" the filter's ``mean``, ``var``, the observations ``y`` and the 90 % predictive band
-  ``pred_lo``, ``pred_mid``, ``pred_hi`` (time, obs) that ``cpfw plot`` draws.
+  ``pred_lo``, ``pred_mid``, ``pred_hi`` (time, obs) that ``cpfw plot`` draws; with ``keep`` =
+  "particles" also ``particles`` (kept_time, particle, state) and ``log_weights`` (kept_time,
+  particle) at ``particle_times`` for the filters that have them
+  (:func:`cpfw.harness.cells.keeps_particles`; no ``truth_kept``: there is no truth).
 
 ``nmse``, ``rmse`` and the truth-based scores are NaN (there is no truth).
 """
@@ -126,7 +129,7 @@ def observed_cell(spec: Any, key: Any, model: Any, data: xr.Dataset, compile_tim
     import inspect
 
     from ..predictive import PredictiveCollector
-    from .cells import make_filter_for, score_stream
+    from .cells import keeps_particles, make_filter_for, score_stream
 
     times = model.times[1:]
     y = data["y"].values[1:]
@@ -138,6 +141,9 @@ def observed_cell(spec: Any, key: Any, model: Any, data: xr.Dataset, compile_tim
     except (TypeError, ValueError):
         takes = False
     extra = {"predict_callback": collector} if takes else {}  # else: NaN predictive scores
+    kp = spec.output.get("particle_times") if spec.output["keep"] == "particles" else None
+    if kp and keeps_particles(filt):  # a filter without particles keeps its mean and var
+        extra["keep_particles"] = kp
     out = filt.batch_filter(data["y"], **extra)
     runtime = time.perf_counter() - t0 - collector.seconds
     ds = xr.Dataset(coords={"time": times, "obs": data["obs"].values})
@@ -178,6 +184,16 @@ def observed_cell(spec: Any, key: Any, model: Any, data: xr.Dataset, compile_tim
         ds["mean"] = (("time", "state"), out["mean"].values)
         ds["var"] = (("time", "state"), out["var"].values)
         ds["y"] = (("time", "obs"), y)
+        if "particles" in out and "log_weights" in out and "kept_time" in out.coords:
+            ds = ds.assign_coords(kept_time=out["kept_time"].values)
+            ds["particles"] = (
+                ("kept_time", "particle", "state"),
+                out["particles"].transpose("kept_time", "particle", "state").values,
+            )
+            ds["log_weights"] = (
+                ("kept_time", "particle"),
+                out["log_weights"].transpose("kept_time", "particle").values,
+            )
     else:
         ds = ds.drop_vars(["innovation", "pred_lo", "pred_mid", "pred_hi"])
     return ds

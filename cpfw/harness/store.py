@@ -435,8 +435,8 @@ def kept_particles(out: str | Path, run: int = 0, **point) -> xr.Dataset:
     """Kept particles of every filter at one (run, sweep point), stacked along ``filter``.
 
     Returns ``particles`` (filter, kept_time, particle, state), ``log_weights`` (filter,
-    kept_time, particle) and ``truth`` (kept_time, state). Filters whose cell failed or kept no
-    particles are left out.
+    kept_time, particle) and ``truth`` (kept_time, state; none on observed data). Filters whose
+    cell failed or kept no particles (a Kalman filter has none) are left out.
     """
     spec = read_dir_spec(out)
     parts, labels, truth = [], [], None
@@ -447,7 +447,8 @@ def kept_particles(out: str | Path, run: int = 0, **point) -> xr.Dataset:
             part = c[["particles", "log_weights"]].load()
             # filters with different N: pad the shorter ones with NaN along ``particle``
             parts.append(part.assign_coords(particle=np.arange(part.sizes["particle"])))
-            truth = c["truth_kept"].load()
+            if "truth_kept" in c:  # observed data: no truth
+                truth = c["truth_kept"].load()
             labels.append(label)
     if not parts:
         raise ParameterError(
@@ -455,5 +456,6 @@ def kept_particles(out: str | Path, run: int = 0, **point) -> xr.Dataset:
         )
     ds = xr.concat(parts, dim="filter", join="outer")
     ds = ds.assign_coords(filter=np.asarray(labels, dtype=object))
-    ds["truth"] = truth
+    if truth is not None:
+        ds["truth"] = truth
     return ds

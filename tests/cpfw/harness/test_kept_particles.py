@@ -120,3 +120,26 @@ def test_plugin_filter_without_keep_particles(tmp_path, monkeypatch):
     ds = compare(spec, executor="serial", quiet=True)
     assert (ds["error"].values == "").all(), ds["error"].values
     assert np.isfinite(ds["nmse"].values).all()
+
+
+def test_observed_data_cells_keep_particles(tmp_path):
+    # on observations from a file, keep = "particles" kept none before: now as on simulated data
+    model = cpfw.make_model("linear_gaussian", n_obs=5, rng=np.random.default_rng(0))
+    _, y = simulate_arrays(model, np.random.default_rng(4))
+    rows = ["time,y1"] + [
+        f"{float(t)!r},{float(v)!r}" for t, v in zip(model.times[1:], y[1:, 0], strict=True)
+    ]
+    (tmp_path / "obs.csv").write_text("\n".join(rows) + "\n")
+    spec = _spec("particles")
+    spec["data"] = {"file": str(tmp_path / "obs.csv")}
+    out = tmp_path / "exp"
+    ds = compare(spec, out, executor="serial", quiet=True)
+    assert (ds["error"].values == "").all(), ds["error"].values
+    with open_cell(out, "KF", run=0) as c:
+        assert "particles" not in c and c["mean"].shape == (5, D_X)
+    with open_cell(out, "PF", run=0) as c:
+        assert c["particles"].shape == (len(KEPT), N_PF, D_X)
+        assert np.isfinite(c["particles"].values).all()
+        np.testing.assert_allclose(c["kept_time"].values, model.times[KEPT])
+    kept = kept_particles(out, run=0)
+    assert list(kept["filter"].values) == ["PF", "EnKF"] and "truth" not in kept
