@@ -80,6 +80,19 @@ def _host_has_avx512() -> bool:
 AVAILABLE = _host_has_avx512()
 
 
+def _masked_load_store(mod, vec, mask, suffix: str):
+    """LLVM's masked load and store of the vector type ``vec`` (lanes chosen by ``mask``), as
+    declared in ``mod``; ``suffix`` names the pointer type (``p0`` or ``p0v16f32``)."""
+    vptr, name = vec.as_pointer(), f"v{vec.count}f32.{suffix}"
+    load = cgutils.get_or_insert_function(
+        mod, ir.FunctionType(vec, [vptr, _I32, mask, vec]), f"llvm.masked.load.{name}"
+    )
+    store = cgutils.get_or_insert_function(
+        mod, ir.FunctionType(ir.VoidType(), [vec, vptr, _I32, mask]), f"llvm.masked.store.{name}"
+    )
+    return load, store
+
+
 def _micro_kernel(
     nv: int, masked: bool, accumulate: bool, narrow: bool = False, ahead: bool = False
 ):
@@ -112,16 +125,7 @@ def _micro_kernel(
             fma = cgutils.get_or_insert_function(
                 mod, ir.FunctionType(_VEC, [_VEC, _VEC, _VEC]), "llvm.fma.v16f32"
             )
-            mload = cgutils.get_or_insert_function(
-                mod,
-                ir.FunctionType(_VEC, [vptr, _I32, _MASK, _VEC]),
-                f"llvm.masked.load.v16f32.{suffix}",
-            )
-            mstore = cgutils.get_or_insert_function(
-                mod,
-                ir.FunctionType(ir.VoidType(), [_VEC, vptr, _I32, _MASK]),
-                f"llvm.masked.store.v16f32.{suffix}",
-            )
+            mload, mstore = _masked_load_store(mod, _VEC, _MASK, suffix)
             apf, bf, cf = (builder.inttoptr(v, fptr) for v in (ap_, b_, c_))
             lanes = builder.bitcast(builder.trunc(mask_, ir.IntType(16)), _MASK)
             zero = ir.Constant(_VEC, [0.0] * 16)
@@ -129,16 +133,7 @@ def _micro_kernel(
             if narrow:
                 v4ptr = _VEC4.as_pointer()
                 s4 = "p0" if str(vptr) == "ptr" else "p0v4f32"
-                mload4 = cgutils.get_or_insert_function(
-                    mod,
-                    ir.FunctionType(_VEC4, [v4ptr, _I32, _MASK4, _VEC4]),
-                    f"llvm.masked.load.v4f32.{s4}",
-                )
-                mstore4 = cgutils.get_or_insert_function(
-                    mod,
-                    ir.FunctionType(ir.VoidType(), [_VEC4, v4ptr, _I32, _MASK4]),
-                    f"llvm.masked.store.v4f32.{s4}",
-                )
+                mload4, mstore4 = _masked_load_store(mod, _VEC4, _MASK4, s4)
                 cols = builder.bitcast(builder.trunc(mask_, ir.IntType(4)), _MASK4)
                 zero4 = ir.Constant(_VEC4, [0.0] * 4)
                 toff = ir.Constant(_I64, 16 * nv)
