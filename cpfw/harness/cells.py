@@ -128,11 +128,6 @@ def _spec_entry(spec_json: str) -> tuple[Spec, str, str | None]:
     return got
 
 
-def _spec_and_hash(spec_json: str) -> tuple[Spec, str]:
-    """The Spec of ``spec_json`` and its hash (:func:`_spec_entry`)."""
-    return _spec_entry(spec_json)[:2]
-
-
 def _spec(spec_json: str) -> Spec:
     return _spec_entry(spec_json)[0]
 
