@@ -23,13 +23,16 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import json
 import struct
 from collections.abc import Iterable, Iterator, Mapping
 from typing import Any
 
 import numpy as np
 
-from .integrity import file_digest, values_digest
+from .integrity import IDENTITY_ATTRS, file_digest, values_digest
+
+_quoted = json.encoder.encode_basestring_ascii  # json.dumps' own quoting of a str
 
 __all__ = [
     "CellVar",
@@ -535,76 +538,167 @@ def _digest_head(kind: str, shape: tuple[int, ...]) -> bytes:
     return f"{kind}|{shape}|".encode()
 
 
-def sealed_bytes(rec: CellRecord) -> bytes | None:
-    """``record_bytes(seal_record(rec))``: the same bytes (or None), sealed and encoded in one
-    pass over the variables, each file's header pieces kept per layout (:class:`_Layout`) and
-    the float64 variables' values canonicalised and byte-swapped together in one array.
+#: int dtypes whose every value fits int32 (no range check) and those that need one
+_NARROW_INTS = frozenset(np.dtype(t) for t in ("i1", "i2", "i4", "u1", "u2"))
+_WIDE_INTS = frozenset(np.dtype(t) for t in ("i8", "u4"))  # exact in int64; may leave int32
+_FLOAT64 = np.dtype(np.float64)
 
-    A record whose variables carry attributes of their own, which already has a ``sha256``
-    attribute or has no variables takes the two steps (tests/cpfw/harness/test_cell_record.py
-    compares the bytes). Issue 23, round 6: docs/performance.md#per-cell-round-6.
+
+class _Plan:
+    """How :func:`sealed_bytes` seals and encodes the records of one signature (each
+    variable's name, dims, shape and dtype, in record order): which variables are float64,
+    integers or text, their digest heads, the names in the file digest's order, and the
+    :class:`_Layout` of each length of the text variables."""
+
+    __slots__ = ("floats", "fheads", "fends", "ints", "iheads", "iends", "int8", "wide", "texts",
+                 "key", "names", "layouts", "digest_text", "by_name")  # fmt: skip
+
+    def __init__(self, sig: tuple):
+        self.names = [name for name, _, _, _ in sig]
+        self.floats, self.ints, self.int8, self.texts, key = [], [], [], [], []
+        self.wide = False
+        for i, (name, dims, shape, dtype) in enumerate(sig):
+            if dtype == _FLOAT64:
+                self.floats.append(i)
+                char = "d"
+            elif dtype in _NARROW_INTS or dtype in _WIDE_INTS:
+                self.ints.append(i)
+                self.wide = self.wide or dtype in _WIDE_INTS
+                char = "b" if dtype == np.int8 else "i"
+                if char == "b":
+                    self.int8.append(i)
+            else:  # str: the kind "U" (the signature admits nothing else)
+                self.texts.append(i)
+                char = "S"
+            key.append((name, dims, shape, char))
+        self.key = key
+        sizes = [int(np.prod(sig[i][2], dtype=np.int64)) for i in range(len(sig))]
+        self.fheads = [_digest_head("f", sig[i][2]) for i in self.floats]
+        self.fends = np.cumsum([8 * sizes[i] for i in self.floats]).tolist()
+        self.iheads = [_digest_head("i", sig[i][2]) for i in self.ints]
+        self.iends = np.cumsum([sizes[i] for i in self.ints]).tolist()
+        self.layouts: dict[tuple[int, ...], _Layout | None] = {}
+        # the text of integrity.file_digest: json.dumps({"attrs": ident, "vars": digests},
+        # sort_keys=True), its variables part written out once (json's own quoting of each name,
+        # sorted; a digest is hex) and the identity attributes and digests filled in
+        self.by_name = sorted(range(len(sig)), key=lambda i: self.names[i])
+        names = [_quoted(self.names[i]).replace("%", "%%") for i in self.by_name]
+        self.digest_text = '{"attrs": %s, "vars": {' + ", ".join(f'{n}: "%s"' for n in names) + "}}"
+
+    def layout(self, lengths: tuple[int, ...]) -> _Layout | None:
+        """The layout with text variables of ``lengths`` (their string dimension's size)."""
+        got = self.layouts.get(lengths, False)
+        if got is False:
+            key = list(self.key)
+            for i, n in zip(self.texts, lengths, strict=True):
+                key[i] = (*key[i], n)
+            for i, k in enumerate(key):
+                if len(k) == 4:
+                    key[i] = (*k, 0)
+            got = self.layouts[lengths] = _layout(tuple(key))
+        return got
+
+
+#: record signature -> its _Plan
+_PLANS: dict[tuple, _Plan] = {}
+
+
+def _signature(rec: CellRecord) -> tuple | None:
+    """(name, dims, shape, dtype) of each variable, data variables then coordinates; None for
+    a record that :func:`sealed_bytes` leaves to the two steps (variable attributes, a dtype
+    other than float64, int8-int64, uint8-uint32 and str)."""
+    sig = []
+    for group in (rec.data_vars, rec.coords):
+        for name, v in group.items():
+            a = v.values
+            dt = a.dtype
+            if v.attrs or not (dt == _FLOAT64 or dt in _NARROW_INTS or dt in _WIDE_INTS
+                               or dt.kind == "U"):  # fmt: skip
+                return None
+            sig.append((name, v.dims, a.shape, dt))
+    return tuple(sig)
+
+
+def sealed_bytes(rec: CellRecord) -> bytes | None:
+    """``record_bytes(seal_record(rec))``: the same bytes (or None), sealed and encoded with
+    what the records of its signature share kept per process (:class:`_Plan`, :class:`_Layout`):
+    the float64 variables canonicalised for their digests and byte-swapped for the file in one
+    array, the integers widened for theirs and narrowed to int32 in another, and the file
+    digest's JSON (that of :func:`.integrity.file_digest`) filled into a text made per plan.
+
+    A record whose variables carry attributes of their own or have another dtype (objects,
+    bytes, bools, float32, uint64), which already has a ``sha256`` attribute, has no variables
+    or names a variable twice takes the two steps (tests/cpfw/harness/test_cell_record.py
+    compares the bytes). Issue 23, rounds 6 and 7: docs/performance.md#per-cell-round-7.
     """
     attrs = _attrs(rec.attrs)
     if attrs is None:
         return None
     data_vars, coords = rec.data_vars, rec.coords
-    if "sha256" in attrs or not (data_vars or coords) or not data_vars.keys().isdisjoint(coords):
+    sig = None
+    if "sha256" not in attrs and (data_vars or coords) and data_vars.keys().isdisjoint(coords):
+        sig = _signature(rec)
+    if sig is None:
         return record_bytes(seal_record(rec))
-    key, datas, digests, floats, float_at = [], [], {}, [], []
-    for source in (data_vars, coords):
-        for name, v in source.items():
-            if v.attrs:
-                return record_bytes(seal_record(rec))
-            a = v.values
-            kind, n = a.dtype.kind, 0
-            if kind == "f":
-                if a.dtype.itemsize != 8:
-                    return None
-                floats.append(a.ravel())
-                float_at.append(len(key))
-                char, data = "d", None  # digest and bytes below, with the other floats
-                digests[name] = None
-            elif kind in "iu":  # values_digest's integers, inline: kind "i", the int64 bytes
-                if kind == "i" and a.dtype.itemsize == 1:  # int8
-                    char, data = "b", a.tobytes()
-                else:
-                    if a.ndim == 0:
-                        if not _INT32.min <= int(a) <= _INT32.max:
-                            return None
-                    elif a.size and (a.min() < _INT32.min or a.max() > _INT32.max):
-                        return None
-                    char, data = "i", a.astype(_I4).tobytes()
-                h = hashlib.sha256(_digest_head("i", a.shape))
-                h.update(a.astype(np.int64, copy=False).tobytes())
-                digests[name] = h.hexdigest()
-            else:
-                digests[name] = values_digest(a)
-                if kind in "OUS":
-                    if any(not isinstance(s, str) for s in a.ravel().tolist()):
-                        return None
-                    chars, n = _chars(a)
-                    char, data = "S", chars.tobytes()
-                else:
-                    return None
-            key.append((name, v.dims, a.shape, char, n))
-            datas.append(data)
-    layout = _layout(tuple(key))
-    if layout is None:
-        return None
-    if floats:  # values_digest's bytes (NaN canonicalised) and the file's (big-endian) at once
-        flat = np.concatenate(floats)
+    plan = _PLANS.get(sig)
+    if plan is None:
+        if len(_PLANS) >= 1024:
+            _PLANS.clear()
+        plan = _PLANS[sig] = _Plan(sig)
+    values = [v.values for v in data_vars.values()]
+    values += [v.values for v in coords.values()]
+    digests: list[str] = [""] * len(values)
+    datas: list[bytes] = [b""] * len(values)
+    sha256 = hashlib.sha256
+    if plan.floats:  # values_digest's bytes (NaN canonicalised) and the file's (big-endian)
+        flat = np.concatenate([values[i] for i in plan.floats], axis=None)
         canonical = np.where(np.isnan(flat), np.nan, flat).tobytes()
         stored = flat.astype(_F8).tobytes()
         start = 0
-        for i, a in zip(float_at, floats, strict=True):
-            name, shape = key[i][0], key[i][2]
-            end = start + 8 * a.size
-            h = hashlib.sha256(_digest_head("f", shape))
+        for i, head, end in zip(plan.floats, plan.fheads, plan.fends, strict=True):
+            h = sha256(head)
             h.update(canonical[start:end])
-            digests[name] = h.hexdigest()
+            digests[i] = h.hexdigest()
             datas[i] = stored[start:end]
             start = end
-    attrs["sha256"] = file_digest(rec.attrs, digests)
+    if plan.ints:  # values_digest's integers (their int64 bytes); the file's int32 or int8
+        flat = np.concatenate([values[i] for i in plan.ints], axis=None, dtype=np.int64)
+        if plan.wide and flat.size and (flat.min() < _INT32.min or flat.max() > _INT32.max):
+            return None
+        wide = flat.tobytes()
+        stored = flat.astype(_I4).tobytes()
+        start = 0
+        for i, head, end in zip(plan.ints, plan.iheads, plan.iends, strict=True):
+            h = sha256(head)
+            h.update(wide[8 * start : 8 * end])
+            digests[i] = h.hexdigest()
+            datas[i] = stored[4 * start : 4 * end]
+            start = end
+        for i in plan.int8:
+            datas[i] = values[i].tobytes()
+    lengths = []
+    for i in plan.texts:
+        a = values[i]
+        if a.ndim == 0:  # one text (a cell's error): values_digest's and _chars' bytes
+            b = a.item().encode("utf-8")
+            n = len(b) or 1
+            h = sha256(b"T|()|")
+            h.update(f"[{_quoted(a.item())}]".encode())
+            digests[i], datas[i] = h.hexdigest(), b or b"\x00"
+        else:
+            digests[i] = values_digest(a)
+            chars, n = _chars(a)
+            datas[i] = chars.tobytes()
+        lengths.append(n)
+    layout = plan.layout(tuple(lengths))
+    if layout is None:
+        return None
+    ident = {k: str(rec.attrs[k]) for k in IDENTITY_ATTRS if k in rec.attrs}
+    text = plan.digest_text % (
+        json.dumps(ident, sort_keys=True),
+        *[digests[i] for i in plan.by_name],
+    )
+    attrs["sha256"] = hashlib.sha256(text.encode("utf-8")).hexdigest()  # file_digest's
     head = b"".join(
         [
             b"CDF\x02\x00\x00\x00\x00",
@@ -616,9 +710,8 @@ def sealed_bytes(rec: CellRecord) -> bytes | None:
     )
     begin = len(head) + layout.meta_size
     parts = [head]
-    digest = [d.encode("ascii") for d in digests.values()]
     for i, h, t, vsize in zip(layout.order, layout.heads, layout.tails, layout.vsizes, strict=True):
-        parts += (h, digest[i], t, begin.to_bytes(8, "big"))
+        parts += (h, digests[i].encode("ascii"), t, begin.to_bytes(8, "big"))
         begin += vsize
     for i, pad in zip(layout.order, layout.pads, strict=True):
         parts.append(datas[i])

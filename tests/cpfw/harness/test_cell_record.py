@@ -272,6 +272,44 @@ def test_one_pass_sealing_writes_the_bytes_of_seal_then_encode():
     assert sealed_bytes(rec) != sealed_bytes(other)
 
 
+def test_sealed_bytes_plans_give_the_two_steps_bytes():
+    """sealed_bytes' per-signature plans (issue 23, round 7): the integers of every width in
+    one array, the file digest's text filled into a template, a cell's one text inline; the
+    bytes of record_bytes(seal_record(rec)) (None exactly when they are None) for names that
+    JSON quotes or that hold "%", integers at the int32 edges and past them in a wide dtype,
+    empty arrays, texts with quotes, backslashes, non-ASCII or nothing, the same signature with
+    texts of other lengths, and dtypes left to the two steps (big-endian, uint64)."""
+    from cpfw.harness.record import sealed_bytes
+
+    def case(**extra) -> CellRecord:
+        rec = _record()
+        rec.attrs["filter_point"] = '["a%s", 1]'
+        for name, value in extra.items():
+            rec[name.replace("_pct_", "%").replace("_q_", '"')] = value
+        return rec
+
+    i32 = np.iinfo(np.int32)
+    cases = [
+        case(u32=("state", np.array([0, i32.max], dtype=np.uint32)), i16=np.int16(-7)),
+        case(u32=("state", np.array([0, i32.max + 1], dtype=np.uint32))),  # past int32: None
+        case(wide=("state", np.array([i32.min, i32.max], dtype=np.int64))),
+        case(wide=("state", np.array([i32.min - 1, 0], dtype=np.int64))),  # None
+        case(u8=("state", np.array([0, 255], dtype=np.uint8)), a_pct_b=1.5, q_q_=np.int8(3)),
+        case(empty=("nothing", np.zeros(0)), ints0=("none", np.zeros(0, dtype=np.int64))),
+        case(text='a "quoted" \\ back\nslash é'),
+        case(text=""),
+        case(text="x" * 37),
+        case(texts=("state", np.array(["ab", "ü"]))),
+        case(be=("state", np.array([1.0, 2.0], dtype=">f8"))),
+        case(big=("state", np.array([1, 2], dtype=np.uint64))),
+    ]
+    got = [sealed_bytes(c) for c in cases]
+    for c, mine in zip(cases, got, strict=True):
+        assert mine == record_bytes(seal_record(c))
+    assert got[1] is None and got[3] is None and got[0] is not None and got[6] is not None
+    assert len({got[6], got[7], got[8]}) == 3  # one plan, three layouts of the text
+
+
 def test_from_arrays_makes_the_record_the_constructor_makes():
     """CellRecord.from_arrays (a cell's fast constructor, round 6) gives CellRecord's record:
     the same dims, values (the same array objects), attributes and coordinates, for tuples of
