@@ -15,6 +15,7 @@ and :mod:`cpfw.harness.executors` for where cells run.
 from __future__ import annotations
 
 import contextlib
+import os
 import sys
 import time
 import warnings
@@ -359,7 +360,17 @@ def compare(
             outdir = prepare_dir(out, spec)
         progress = Progress(len(keys), quiet=quiet, stream=progress_stream or sys.stderr)
         cells, todo = _reusable_cells(spec, keys, outdir, retry_failed, progress)
-        todo.sort(key=lambda k: -cell_cost(spec, k))  # longest first: no idle worker at the end
+        # longest first: no idle worker at the end (a cell's cost does not depend on its run)
+        costs: dict[tuple, float] = {}
+
+        def cost(k: CellKey) -> float:
+            point = (k.label, k.model_point, k.filter_point)
+            got = costs.get(point)
+            if got is None:
+                got = costs[point] = cell_cost(spec, k)
+            return -got
+
+        todo.sort(key=cost)
         if todo and _spawns_local_workers(executor, scheduler):
             warm_before_workers(spec, todo, threads)  # compile once here, not once per worker
         computed = failed = 0
@@ -418,9 +429,18 @@ def _reusable_cells(spec, keys, outdir, retry_failed, progress):
     """
     cells: dict[CellKey, xr.Dataset] = {}
     todo: list[CellKey] = []
+    # the names in the cells folder, read once: a name not in it is no file (one listing
+    # instead of a stat a cell); a name in it is checked as before
+    try:
+        present = set(os.listdir(outdir / "cells")) if outdir is not None else set()
+    except OSError:
+        present = None  # no listing: a stat a cell
     for key in keys:
         path = cell_path(outdir, spec, key) if outdir is not None else None
-        if path is not None and path.exists():
+        if path is None or (present is not None and path.name not in present):
+            todo.append(key)
+            continue
+        if path.exists():
             m, reason = read_cell(path, spec, key)
             if m is None:
                 warnings.warn(

@@ -24,6 +24,7 @@ import json
 import time
 import traceback
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -98,15 +99,25 @@ def score_stream(seed: int, key: CellKey) -> np.random.Generator:
 
 
 _IMPORTED: set[str] = set()
+_RESOLVED: dict[str, str] = {}  # an absolute spec folder -> its resolved path
 
 
 def ensure_plugins(modules: list[str], base_dir: str | None = None) -> None:
     """Import and register the spec's ``plugins`` modules once per process, with ``base_dir``
     (the spec's own directory) first on ``sys.path`` (docs/user-guide.md#spec-references)."""
+    import os
+    import sys
+
     from ..references import add_search_path
     from ..registry import get_registry
 
-    add_search_path(base_dir)
+    # an absolute folder is resolved once per process (a realpath a cell before) and then
+    # only looked up on sys.path (add_search_path adds it when it is not there)
+    resolved = _RESOLVED.get(base_dir) if base_dir is not None else None
+    if resolved is None or resolved not in sys.path:
+        add_search_path(base_dir)
+        if base_dir is not None and os.path.isabs(base_dir) and len(_RESOLVED) < 64:
+            _RESOLVED[base_dir] = str(Path(base_dir).resolve())
     for name in modules:
         if name in _IMPORTED:
             continue
