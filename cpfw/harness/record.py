@@ -573,9 +573,11 @@ class _Plan:
             key.append((name, dims, shape, char))
         self.key = key
         sizes = [int(np.prod(sig[i][2], dtype=np.int64)) for i in range(len(sig))]
-        self.fheads = [_digest_head("f", sig[i][2]) for i in self.floats]
+        # each digest's head hashed once: a copy of it is half the cost of a new SHA-256
+        # (OpenSSL 3 looks the algorithm up for every new one)
+        self.fheads = [hashlib.sha256(_digest_head("f", sig[i][2])) for i in self.floats]
         self.fends = np.cumsum([8 * sizes[i] for i in self.floats]).tolist()
-        self.iheads = [_digest_head("i", sig[i][2]) for i in self.ints]
+        self.iheads = [hashlib.sha256(_digest_head("i", sig[i][2])) for i in self.ints]
         self.iends = np.cumsum([sizes[i] for i in self.ints]).tolist()
         self.layouts: dict[tuple[int, ...], _Layout | None] = {}
         # the text of integrity.file_digest: json.dumps({"attrs": ident, "vars": digests},
@@ -599,6 +601,8 @@ class _Plan:
         return got
 
 
+_TEXT_HEAD = hashlib.sha256(b"T|()|")  # values_digest's head of one text
+_EMPTY_SHA256 = hashlib.sha256()
 #: record signature -> its _Plan
 _PLANS: dict[tuple, _Plan] = {}
 
@@ -649,14 +653,13 @@ def sealed_bytes(rec: CellRecord) -> bytes | None:
     values += [v.values for v in coords.values()]
     digests: list[str] = [""] * len(values)
     datas: list[bytes] = [b""] * len(values)
-    sha256 = hashlib.sha256
     if plan.floats:  # values_digest's bytes (NaN canonicalised) and the file's (big-endian)
         flat = np.concatenate([values[i] for i in plan.floats], axis=None)
         canonical = np.where(np.isnan(flat), np.nan, flat).tobytes()
         stored = flat.astype(_F8).tobytes()
         start = 0
         for i, head, end in zip(plan.floats, plan.fheads, plan.fends, strict=True):
-            h = sha256(head)
+            h = head.copy()
             h.update(canonical[start:end])
             digests[i] = h.hexdigest()
             datas[i] = stored[start:end]
@@ -669,7 +672,7 @@ def sealed_bytes(rec: CellRecord) -> bytes | None:
         stored = flat.astype(_I4).tobytes()
         start = 0
         for i, head, end in zip(plan.ints, plan.iheads, plan.iends, strict=True):
-            h = sha256(head)
+            h = head.copy()
             h.update(wide[8 * start : 8 * end])
             digests[i] = h.hexdigest()
             datas[i] = stored[4 * start : 4 * end]
@@ -682,7 +685,7 @@ def sealed_bytes(rec: CellRecord) -> bytes | None:
         if a.ndim == 0:  # one text (a cell's error): values_digest's and _chars' bytes
             b = a.item().encode("utf-8")
             n = len(b) or 1
-            h = sha256(b"T|()|")
+            h = _TEXT_HEAD.copy()
             h.update(f"[{_quoted(a.item())}]".encode())
             digests[i], datas[i] = h.hexdigest(), b or b"\x00"
         else:
@@ -698,7 +701,9 @@ def sealed_bytes(rec: CellRecord) -> bytes | None:
         json.dumps(ident, sort_keys=True),
         *[digests[i] for i in plan.by_name],
     )
-    attrs["sha256"] = hashlib.sha256(text.encode("utf-8")).hexdigest()  # file_digest's
+    h = _EMPTY_SHA256.copy()
+    h.update(text.encode("utf-8"))
+    attrs["sha256"] = h.hexdigest()  # file_digest's
     head = b"".join(
         [
             b"CDF\x02\x00\x00\x00\x00",

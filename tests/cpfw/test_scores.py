@@ -291,3 +291,73 @@ def test_the_collectors_mean_crps_is_nanmeans_number():
         collector.crps_time = a
         got = collector.arrays()[0]["crps"][1]
         assert float(got) == float(np.nanmean(a))
+
+
+class _Mixed:
+    """A stand-in filter: the next (x, w) of a list, or None with a Gaussian marginal."""
+
+    def __init__(self, samples):
+        self.samples = iter(samples)
+        self.current = None
+
+    def weighted_sample(self):
+        self.current = next(self.samples)
+        return self.current if isinstance(self.current, tuple) else None
+
+    def gaussian_marginal(self):
+        return self.current["mean"], self.current["std"]
+
+
+@pytest.mark.parametrize("max_bytes", [1 << 20, 2000, 1])
+def test_batched_collector_gives_the_collectors_numbers_bit_for_bit(max_bytes):
+    """BatchedScoreCollector (the harness's cells, issue 23 round 7: the kept steps scored in one
+    compiled call at arrays()) gives ScoreCollector's crps_time, hits, n_scored, pit_counts and
+    arrays bit for bit and leaves its stream where ScoreCollector leaves it: over ties, zero and
+    bad weights, samples of other sizes between steps, Gaussian steps in between, more steps
+    than truths, and flushes every step, every few steps or once."""
+    rng = np.random.default_rng(5)
+    d = 2
+    cases = []
+    for i in range(40):
+        n = (20, 20, 20, 7, 128, 129)[i % 6]  # runs of one size, and sizes in between
+        x = rng.normal(size=(n, d))
+        if i % 3 == 0:
+            x = np.round(x * 2)  # ties
+        w = rng.random(n) if i % 4 else np.full(n, 1.0 / n)
+        if i % 5 == 0:
+            w[: n // 2] = 0.0  # zero weights
+        cases.append((x, w))
+    bad = [np.nan, np.inf, -0.01, 0.0]  # a NaN member, an infinite, negative or no weight
+    for i, v in enumerate(bad):
+        x, w = rng.normal(size=(20, d)), np.full(20, 0.05)
+        if i == 0:
+            x[3, 1] = v
+        elif i < 3:
+            w[2] = v
+        else:
+            w[:] = v
+        cases.insert(5 + 4 * i, (x, w))
+    steps = []
+    for i, case in enumerate(cases):
+        steps.append(case)
+        if i % 7 == 3:  # a Gaussian marginal between particle steps
+            steps.append({"mean": rng.normal(size=d), "std": rng.random(d) + 0.1})
+    truth = rng.normal(size=(len(steps) - 2, d))  # the last two steps have no truth
+    truth[::5] = np.round(truth[::5])  # a truth on tied member values at times
+    plain = ScoreCollector(truth, np.random.default_rng(11), levels=(0.2, 0.5, 0.9), bins=7)
+    batched = scores.BatchedScoreCollector(
+        truth, np.random.default_rng(11), levels=(0.2, 0.5, 0.9), bins=7
+    )
+    batched.max_bytes = max_bytes
+    for col in (plain, batched):
+        filt = _Mixed(steps)
+        for _ in steps:
+            col(filt)
+    got, want = batched.arrays(), plain.arrays()
+    for name in ("crps_time", "hits", "n_scored", "pit_counts"):
+        a, b = getattr(batched, name), getattr(plain, name)
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), name
+    for (name, (dims, a)), (_, (dims_b, b)) in zip(got[0].items(), want[0].items(), strict=True):
+        assert dims == dims_b and np.asarray(a).tobytes() == np.asarray(b).tobytes(), name
+    assert batched.rng.bit_generator.state == plain.rng.bit_generator.state
+    assert np.isfinite(plain.crps_time).sum() > 10 and plain.pit_counts.sum() > 20
