@@ -16,7 +16,7 @@ from .errors import ParameterError
 
 RngLike = int | np.random.Generator | np.random.SeedSequence | None
 
-__all__ = ["RngLike", "as_generator", "keyed_seed_sequence", "role_key"]
+__all__ = ["RngLike", "as_generator", "keyed_generator", "keyed_seed_sequence", "role_key"]
 
 
 def as_generator(rng: RngLike, name: str = "rng") -> np.random.Generator:
@@ -50,3 +50,12 @@ def keyed_seed_sequence(seed: int, *keys: str | int) -> np.random.SeedSequence:
     ``keyed_seed_sequence(s, "data", 3, 0)`` is the same stream on every machine and in every process.
     """
     return np.random.SeedSequence(int(seed), spawn_key=tuple(role_key(k) for k in keys))
+
+
+def keyed_generator(seed: int, *keys: str | int) -> np.random.Generator:
+    """``np.random.default_rng(keyed_seed_sequence(seed, *keys))``: the same Generator (its
+    PCG64 state and its SeedSequence), made in one compiled pass instead of numpy's calls
+    (:mod:`cpfw._seedseq`; a harness cell makes three, issue 23)."""
+    from ._seedseq import keyed_generator as made
+
+    return made(int(seed), tuple(role_key(k) for k in keys))

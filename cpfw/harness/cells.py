@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from ..rng import keyed_seed_sequence
+from ..rng import keyed_generator, keyed_seed_sequence
 from ..scores import BatchedScoreCollector
 from ..threads import default_threads
 from .record import CellRecord, RecordBatch
@@ -83,19 +83,14 @@ def data_stream(seed: int, model_point: tuple[int, ...], run: int, which: int):
 
 
 def filter_stream(seed: int, key: CellKey) -> np.random.Generator:
-    """The filter's own Generator, keyed by (model point, filter point, run, label)."""
-    ss = keyed_seed_sequence(
-        seed, "filter", *key.model_point, *key.filter_point, key.run, key.label
-    )
-    return np.random.default_rng(ss)
+    """The filter's own Generator, keyed by (model point, filter point, run, label):
+    ``default_rng(keyed_seed_sequence(seed, "filter", ...))`` (:func:`~cpfw.rng.keyed_generator`)."""
+    return keyed_generator(seed, "filter", *key.model_point, *key.filter_point, key.run, key.label)
 
 
 def score_stream(seed: int, key: CellKey) -> np.random.Generator:
     """The Generator of the PIT's tie-breaking uniforms (its own role: no filter number moves)."""
-    ss = keyed_seed_sequence(
-        seed, "scores", *key.model_point, *key.filter_point, key.run, key.label
-    )
-    return np.random.default_rng(ss)
+    return keyed_generator(seed, "scores", *key.model_point, *key.filter_point, key.run, key.label)
 
 
 _IMPORTED: set[str] = set()
@@ -181,9 +176,8 @@ def _simulated(spec: Spec, model_point: tuple[int, ...], run: int, spec_hash: st
     model = cell_model(
         spec, spec_hash or spec.hash, model_point, lambda: data_stream(seed, model_point, run, 0)
     )
-    return model, simulate_arrays(
-        model, np.random.default_rng(data_stream(seed, model_point, run, 1))
-    )
+    # default_rng(data_stream(seed, model_point, run, 1))
+    return model, simulate_arrays(model, keyed_generator(seed, "data", *model_point, run, 1))
 
 
 def cell_cost(spec: Spec, key: CellKey) -> float:
