@@ -16,7 +16,7 @@ import numpy as np
 
 from ._jitcache import njit_cached
 
-__all__ = ["pairwise_sum", "score_step", "score_steps"]
+__all__ = ["pairwise_sum", "score_step"]
 
 #: numpy's block of the pairwise summation (``PW_BLOCKSIZE`` in its loops).
 _BLOCK = 128
@@ -177,18 +177,3 @@ def score_step(xt, order, w, y, u, ends, bins, hits, pit_counts):
         if bin_of[j] >= 0:
             pit_counts[bin_of[j]] += 1
     return True, pairwise_sum(crps, 0, d) / d
-
-
-@njit_cached
-def score_steps(xts, orders, ws, ys, us, ends, bins, hits, pit_counts, scored, values):
-    """:func:`score_step` of K steps in one call, in step order: step k of ``xts`` (K, d, N),
-    ``orders`` (K, d, N) (``np.argsort(xts, axis=2)``), ``ws`` (K, N), ``ys`` (K, d) and ``us``
-    (K, d) adds to ``hits[k]`` ((K, L), zeros) and to ``pit_counts``, and sets ``scored[k]``
-    and ``values[k]`` (K,) to its (scored, CRPS). The same operations as K calls, so the same
-    bits (each step's arrays are C-contiguous rows, as a single step's)."""
-    for k in range(xts.shape[0]):
-        ok, value = score_step(
-            xts[k], orders[k], ws[k], ys[k], us[k], ends, bins, hits[k], pit_counts
-        )
-        scored[k] = ok
-        values[k] = value

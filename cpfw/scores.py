@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from ._scores_numba import score_step, score_steps
+from ._scores_numba import score_step
 from .errors import ParameterError
 
 __all__ = [
@@ -62,7 +62,6 @@ __all__ = [
     "covered_levels",
     "rank_histogram",
     "ScoreCollector",
-    "BatchedScoreCollector",
     "warm_scores",
 ]
 
@@ -208,10 +207,6 @@ def warm_scores() -> None:
     ends = np.array([0.25, 0.75]) - 1e-12
     score_step(xt, np.argsort(xt, axis=1), np.full(2, 0.5), np.zeros(1), np.full(1, 0.5), ends,
                PIT_BINS, hits, counts)  # fmt: skip
-    xts = xt[None]
-    score_steps(xts, np.argsort(xts, axis=2), np.full((1, 2), 0.5), np.zeros((1, 1)),
-                np.full((1, 1), 0.5), ends, PIT_BINS, hits[None], counts, np.zeros(1, np.bool_),
-                np.zeros(1))  # fmt: skip
     _WARM.append(True)
 
 
@@ -353,77 +348,3 @@ class ScoreCollector:
         (the caller's Dataset has it)."""
         variables, coords = self.arrays()
         return xr.Dataset(variables, coords=coords)
-
-
-class BatchedScoreCollector(ScoreCollector):
-    """A :class:`ScoreCollector` that keeps each step's weighted sample and scores the kept
-    steps together (one sort and one compiled call, :func:`cpfw._scores_numba.score_steps`)
-    when :meth:`arrays`, :meth:`dataset` or :meth:`flush` is called, or when the kept samples
-    reach ``max_bytes``: the same numbers, bit for bit, in a third of the calls for a small
-    filter (the harness's cells, issue 23, round 7; docs/performance.md#per-cell-round-7).
-
-    The PIT's uniforms are drawn at the flush, one row per kept step in step order: the same
-    draws as :class:`ScoreCollector`'s from a stream of its own (a shared ``rng`` would be read
-    at other moments). ``crps_time``, ``hits``, ``n_scored`` and ``pit_counts`` hold the kept
-    steps after a flush only. Memory: the kept samples, at most about ``max_bytes``.
-    """
-
-    #: Bytes of kept samples that start a flush (a big filter is scored every step or so).
-    max_bytes = 1 << 20
-
-    def __init__(self, *args: Any, **kwargs: Any):
-        super().__init__(*args, **kwargs)
-        self._kept: list[tuple[int, np.ndarray, np.ndarray]] = []
-        self._kept_bytes = 0
-
-    def _score(self, filt) -> None:
-        n = self._step
-        self._step += 1
-        sample = filt.weighted_sample()
-        if n >= self.truth.shape[0]:
-            return
-        if sample is None:  # a Gaussian marginal, scored now (its own draws: none)
-            gaussian = getattr(filt, "gaussian_marginal", None)
-            if callable(gaussian):
-                self._score_gaussian(n, *gaussian())
-            return
-        x, w = _sample_arrays(*sample)
-        xt = np.array(x.T, order="C")  # copies: the filter moves its particles on
-        w = np.array(w)
-        self._kept.append((n, xt, w))
-        self._kept_bytes += xt.nbytes + w.nbytes
-        if self._kept_bytes >= self.max_bytes:
-            self.flush()
-
-    def flush(self) -> None:
-        """Score the kept steps (runs of steps of the same sample shape, in step order)."""
-        kept, self._kept, self._kept_bytes = self._kept, [], 0
-        start = 0
-        while start < len(kept):
-            shape = kept[start][1].shape
-            stop = start + 1
-            while stop < len(kept) and kept[stop][1].shape == shape:
-                stop += 1
-            self._score_run(kept[start:stop])
-            start = stop
-
-    def _score_run(self, run: list[tuple[int, np.ndarray, np.ndarray]]) -> None:
-        steps = [n for n, _, _ in run]
-        xts = np.stack([xt for _, xt, _ in run])
-        ws = np.stack([w for _, _, w in run])
-        d = self.truth.shape[1]
-        us = self.rng.random((len(run), d))  # ScoreCollector's rng.random(d), step by step
-        hits = np.zeros((len(run), len(self.levels)), dtype=np.int64)
-        scored = np.zeros(len(run), dtype=np.bool_)
-        values = np.zeros(len(run))
-        score_steps(xts, np.argsort(xts, axis=2), ws, self.truth[steps], us, self._ends,
-                    self.bins, hits, self.pit_counts, scored, values)  # fmt: skip
-        for k, n in enumerate(steps):
-            if scored[k]:  # a non-finite marginal is not scored (the step stays NaN / uncounted)
-                self.crps_time[n] = values[k]
-                self.hits[:, n] = hits[k]
-                self.n_scored[n] = d
-
-    def arrays(self) -> tuple[dict[str, tuple], dict[str, np.ndarray]]:
-        self.flush()
-        return super().arrays()

@@ -31,7 +31,7 @@ import numpy as np
 import xarray as xr
 
 from ..rng import keyed_generator, keyed_seed_sequence
-from ..scores import BatchedScoreCollector
+from ..scores import ScoreCollector
 from ..threads import default_threads
 from .record import CellRecord, RecordBatch
 from .spec import Spec
@@ -459,8 +459,7 @@ def _truth_cell(
     keep = spec.output["keep"]
     times = model.times[1:]
     truth_m = truth[1:]
-    # the steps' samples kept and scored together at collector.arrays() (the same numbers)
-    collector = BatchedScoreCollector(truth_m, score_stream(spec.seed, key))
+    collector = ScoreCollector(truth_m, score_stream(spec.seed, key))
     t0 = time.perf_counter()
     filt = make_filter_for(spec, key, model)
     kp = spec.output.get("particle_times") if keep == "particles" else None
