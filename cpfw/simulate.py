@@ -40,6 +40,10 @@ def simulate_arrays(
     k = resolve_kernel(model, kernel)
     t = model.times
     M = t.size - 1
+    # a kernel's propagate without its input checks when it has one (the path made here is an
+    # (1, d_x) float64 array and the times are the model's, as floats): the same numbers
+    trusted = getattr(k, "trusted_propagate", None)
+    step, times = (trusted, t.tolist()) if trusted is not None else (k.propagate, t)
     truth = np.empty((M + 1, model.d_x))
     y = np.full((M + 1, model.d_y), np.nan)
     x = np.asarray(model.initial_truth(gen), dtype=float).reshape(1, model.d_x)
@@ -48,7 +52,7 @@ def simulate_arrays(
     truth[0] = x[0]
     with np.errstate(over="ignore", invalid="ignore"):
         for n in range(1, M + 1 if until is None else min(M, int(until)) + 1):
-            x = k.propagate(x, t[n - 1], t[n], gen)
+            x = step(x, times[n - 1], times[n], gen)
             if not _all_finite(x):
                 raise _diverged(model, "the truth", t, n)
             truth[n] = x[0]

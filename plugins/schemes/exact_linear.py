@@ -62,6 +62,18 @@ class ExactLinear:
         m = self.model
         x = check_states("x", x, m.d_x)
         t0, t1 = check_window(t0, t1)
+        return self._move(x, t0, t1, rng, noise)
+
+    def trusted_propagate(
+        self, x: np.ndarray, t0: float, t1: float, rng: np.random.Generator
+    ) -> np.ndarray:
+        """``propagate(x, t0, t1, rng)`` without its input checks, for a caller that made
+        ``x`` itself, an (N, d_x) float64 array, and passes floats t0 <= t1 (``simulate``'s one
+        path, issue 23): the same numbers."""
+        return self._move(x, t0, t1, rng, True)
+
+    def _move(self, x, t0: float, t1: float, rng, noise: bool) -> np.ndarray:
+        m = self.model
         F, Q = m.transition(t0, t1)
         out = x @ F.T
         offset = getattr(self.model, "transition_offset", None)

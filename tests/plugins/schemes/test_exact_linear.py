@@ -47,3 +47,29 @@ def test_transitions_kept_per_process_are_the_computed_ones():
     np.testing.assert_array_equal(L, V * np.sqrt(np.clip(w, 0.0, None)))
     np.testing.assert_allclose(L @ L.T, Q, rtol=1e-12, atol=1e-15)
     assert noise_factor(Q.copy()) is L and not L.flags.writeable
+
+
+@pytest.mark.parametrize(
+    "name, params",
+    [("linear_gaussian", {"n_obs": 7}), ("ornstein_uhlenbeck", {"d_x": 3, "mu": 1.5, "n_obs": 6})],
+)
+def test_trusted_propagate_and_simulate_give_the_checked_numbers(name, params, monkeypatch):
+    """exact_linear's trusted_propagate (propagate without its input checks, issue 23 round 7)
+    gives propagate's bits for particle sets and a one-particle path, with an affine offset
+    too; simulate_arrays, which uses it, gives the truth and observations it gave through
+    propagate, bit for bit."""
+    from cpfw.simulate import simulate_arrays
+
+    m = cpfw.make_model(name, rng=0, **params)
+    k = cpfw.make_kernel("exact_linear", m)
+    for n in (1, 50):
+        x = np.random.default_rng(n).normal(size=(n, m.d_x))
+        a = k.propagate(x, 0.1, 0.35, np.random.default_rng(4))
+        b = k.trusted_propagate(x, 0.1, 0.35, np.random.default_rng(4))
+        assert a.dtype == b.dtype and a.flags.c_contiguous and a.tobytes() == b.tobytes()
+    fast = simulate_arrays(m, np.random.default_rng(9))
+    monkeypatch.delattr(type(k), "trusted_propagate")  # simulate's kernel is of this class
+    assert not hasattr(cpfw.make_kernel("exact_linear", m), "trusted_propagate")
+    slow = simulate_arrays(m, np.random.default_rng(9))
+    assert all(f.tobytes() == s.tobytes() for f, s in zip(fast, slow, strict=True))
+    assert np.isfinite(fast[1][1:]).all()
