@@ -17,6 +17,17 @@ rate is the fraction of peak the kernel's products reach. The benchmark prints t
 ratios. Every time is CPU time (``time.process_time``, one thread) beside the CPF's wall time;
 rounds alternate the measurements so that a busy machine slows all of them alike; the medians are
 printed.
+
+A window cannot run its draws at their own speed: the products (AVX-512 fused multiply-adds)
+lower the core's clock, which takes most of a millisecond to come back, and a step's scalar work
+follows its products within that time (docs/performance.md#cpf-round-7). So the benchmark also
+times the *step floor*: per Euler step the two products, then the step's draws into a
+particle-minor buffer as the mixed kernel makes them, one window of such steps (split into its
+products and draws by the cycle counter in a second, probed run); and the *clock ratio*: a
+register-bound scalar chain (no memory) timed with the cycle counter (which counts at a constant
+rate) right after each step's products in that loop (and again after its draws), against the
+same chain after scalar work alone. A clock ratio of 1.3 means that scalar code there runs at
+1 / 1.3 of the clock it has alone.
 """
 
 from __future__ import annotations
@@ -31,7 +42,7 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-from cpfw_plugins.models._lorenz96_numba import draw_normals  # noqa: E402
+from cpfw_plugins.models._lorenz96_numba import _draws_minor, draw_normals  # noqa: E402
 from cpfw_plugins.models._sgemm_packed import (  # noqa: E402
     AVAILABLE,
     gemm_packed,
@@ -39,7 +50,10 @@ from cpfw_plugins.models._sgemm_packed import (  # noqa: E402
     padded_rows,
 )
 from cpfw_plugins.models.lorenz96 import resolve_precision, split_dominant  # noqa: E402
-from numba import njit  # noqa: E402
+from llvmlite import ir  # noqa: E402
+from numba import njit, types  # noqa: E402
+from numba.core import cgutils  # noqa: E402
+from numba.extending import intrinsic  # noqa: E402
 
 import cpfw  # noqa: E402
 from cpfw.streams import particle_streams  # noqa: E402
@@ -63,6 +77,104 @@ def _products_packed(Ap, B, C, Ap2, B2, C2, n_steps):
     for _ in range(n_steps):
         gemm_packed(Ap, B, C)
         gemm_packed(Ap2, B2, C2)
+
+
+@intrinsic
+def _ticks(typingctx):
+    """The cycle counter (``llvm.readcyclecounter``: the TSC on x86, a constant rate)."""
+
+    def codegen(context, builder, signature, args):
+        fn = ir.FunctionType(ir.IntType(64), [])
+        return builder.call(
+            cgutils.get_or_insert_function(builder.module, fn, "llvm.readcyclecounter"), []
+        )
+
+    return types.int64(), codegen
+
+
+#: Iterations of the clock probe's scalar chain (about 10 microseconds here).
+PROBE = 5000
+
+
+@njit(cache=False)
+def _chain(q, n):
+    """n steps of a 64-bit LCG with an xor-shift: a chain of dependent integer operations in
+    registers, its time proportional to the core's clock period."""
+    for _ in range(n):
+        q = (q * 6364136223846793005 + 1442695040888963407) ^ (q >> 29)
+    return q
+
+
+@njit(cache=False)
+def _products_draws(Ap, B, C, Ap2, B2, C2, states, ZT, n_steps, ticks, sink):
+    """One window's steps as the mixed kernel orders them: the two products, then the step's
+    draws (``_draws_minor`` into ZT (d, N)); with ``ticks`` (n_steps, 4) the cycle-counter
+    ticks of each step's products, of a clock probe right after them (:data:`PROBE` chain
+    steps), of the draws, and of a probe after the draws."""
+    probe = ticks.size > 0
+    for j in range(n_steps):
+        t = _ticks() if probe else 0
+        gemm_packed(Ap, B, C)
+        gemm_packed(Ap2, B2, C2)
+        if probe:
+            t1 = _ticks()
+            sink[0] = _chain(sink[0], PROBE)
+            t2 = _ticks()
+            ticks[j, 0], ticks[j, 1] = t1 - t, t2 - t1
+        _draws_minor(states, ZT)
+        if probe:
+            t3 = _ticks()
+            sink[0] = _chain(sink[0], PROBE)
+            ticks[j, 2], ticks[j, 3] = t3 - t2, _ticks() - t3
+
+
+@njit(cache=False)
+def _probe_alone(ticks, sink):
+    """The clock probe after scalar work alone: 2e6 chain steps (a few ms), then one probe per
+    entry of ``ticks``."""
+    sink[0] = _chain(sink[0], 2_000_000)
+    for j in range(ticks.size):
+        t = _ticks()
+        sink[0] = _chain(sink[0], PROBE)
+        ticks[j] = _ticks() - t
+
+
+def step_floor(model, N: int, n_steps: int) -> tuple[float, ...]:
+    """CPU seconds of one window of steps "two products, then the step's draws" (the packed
+    products; NaN without them), of the same draws alone in the same layout, the draws' share
+    of that window's ticks (a probed run), and the clock ratios right after the products and
+    after the draws (median probe ticks there over those after scalar work alone)."""
+    nan = float("nan")
+    H = model.H
+    if resolve_precision("auto", H) != "mixed" or not AVAILABLE:
+        return nan, nan, nan, nan, nan
+    E = np.ascontiguousarray(split_dominant(H)[2], np.float32)
+    d_o, d = H.shape
+    rng = np.random.default_rng(0)
+    XT = rng.standard_normal((d, N)).astype(np.float32)
+    RT = rng.standard_normal((d_o, N)).astype(np.float32)
+    ops = (
+        pack_rows(E), XT, np.empty((padded_rows(d_o), N), np.float32),
+        pack_rows(np.ascontiguousarray(E.T)), RT, np.empty((padded_rows(d), N), np.float32),
+    )  # fmt: skip
+    states = particle_streams(rng, N)
+    ZT = np.empty((d, N))
+    sink = np.ones(1, dtype=np.int64)
+    none = np.zeros((0, 4), dtype=np.int64)
+    _products_draws(*ops, states, ZT, 1, none, sink)
+    t = time.process_time()
+    _products_draws(*ops, states, ZT, n_steps, none, sink)
+    t_step = time.process_time() - t
+    t = time.process_time()
+    for _ in range(n_steps):
+        _draws_minor(states, ZT)
+    t_minor = time.process_time() - t
+    window, alone = np.zeros((n_steps, 4), np.int64), np.zeros(n_steps, np.int64)
+    _products_draws(*ops, states, ZT, n_steps, window, sink)
+    _probe_alone(alone, sink)
+    share = window[:, 2].sum() / (window[:, 0].sum() + window[:, 2].sum())
+    after = np.median(window[:, [1, 3]], axis=0) / np.median(alone)
+    return t_step, t_minor, float(share), float(after[0]), float(after[1])
 
 
 def _cpu(f, *args) -> float:
@@ -150,14 +262,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
     print(
         f"{'d_x':>5} {'d_y':>4} {'precision':>9} {'CPF':>8} {'(wall)':>8} {'products':>9} "
         f"{'GFLOP/s':>8} {'of peak':>8} {'(BLAS)':>7} {'draws':>7} {'floor':>8} {'CPF/floor':>9} "
-        f"{'peak floor':>10} {'CPF/peak floor':>14}"
+        f"{'peak floor':>10} {'CPF/peak floor':>14} {'step floor':>10} {'CPF/step floor':>14} "
+        f"{'products*':>9} {'draws*':>9} {'draws (d,N)':>11} {'clock ratio':>11} "
+        f"{'(after draws)':>13}"
     )
     rows = []
     for d in args.dims:
         model = cpfw.make_model("lorenz96", d_x=d, n_obs=args.cycles + 1, rng=0)
         y = cpfw.simulate(model, rng=1)["y"].values[1:]
         n_steps = model.n_steps(0.0, float(model.times[1] - model.times[0]))
-        cpf, wall, prod, draw, blas = [], [], [], [], []
+        cpf, wall, prod, draw, blas, step, minor, share, clock, clock2 = ([] for _ in range(10))
         for r in range(args.rounds):
             w, c = cpf_cycle(model, y, args.N, args.cycles, seed=2 + r)
             cpf.append(c)
@@ -166,6 +280,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
             prod.append(p)
             draw.append(dr)
             blas.append(bl)
+            st, mi, sh, ck, ck2 = step_floor(model, args.N, n_steps)
+            step.append(st)
+            minor.append(mi)
+            share.append(sh)
+            clock.append(ck)
+            clock2.append(ck2)
         row = {
             "d_x": d,
             "d_y": model.d_y,
@@ -177,6 +297,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
             "blas_ms": 1e3 * float(np.median(blas)),
             "flops": flops,
             "peak_flops": peak[prec],
+            "step_floor_ms": 1e3 * float(np.median(step)),
+            "draws_minor_ms": 1e3 * float(np.median(minor)),
+            "clock_ratio": float(np.median(clock)),
+            "clock_ratio_draws": float(np.median(clock2)),
         }
         row["gflops"] = flops / row["products_ms"] / 1e6
         row["of_peak"] = flops / row["products_ms"] / 1e-3 / peak[prec]
@@ -185,18 +309,33 @@ def main(argv: list[str] | None = None) -> list[dict]:
         row["ratio"] = row["cpf_ms"] / row["floor_ms"]
         row["peak_floor_ms"] = 1e3 * flops / peak[prec] + row["draws_ms"]
         row["peak_ratio"] = row["cpf_ms"] / row["peak_floor_ms"]
+        row["step_ratio"] = row["cpf_ms"] / row["step_floor_ms"]
+        # the step floor's time split by the cycle counter (a probed run): draws and products
+        row["draws_in_steps_ms"] = row["step_floor_ms"] * float(np.median(share))
+        row["products_in_steps_ms"] = row["step_floor_ms"] - row["draws_in_steps_ms"]
         rows.append(row)
         print(
             f"{d:5d} {row['d_y']:4d} {prec:>9} {row['cpf_ms']:8.1f} {row['cpf_wall_ms']:8.1f} "
             f"{row['products_ms']:9.1f} {row['gflops']:8.1f} {row['of_peak']:8.0%} "
             f"{row['blas_of_peak']:7.0%} "
             f"{row['draws_ms']:7.1f} {row['floor_ms']:8.1f} {row['ratio']:9.2f} "
-            f"{row['peak_floor_ms']:10.1f} {row['peak_ratio']:14.2f}"
+            f"{row['peak_floor_ms']:10.1f} {row['peak_ratio']:14.2f} "
+            f"{row['step_floor_ms']:10.1f} {row['step_ratio']:14.2f} "
+            f"{row['products_in_steps_ms']:9.1f} {row['draws_in_steps_ms']:9.1f} "
+            f"{row['draws_minor_ms']:11.1f} "
+            f"{row['clock_ratio']:11.2f} {row['clock_ratio_draws']:13.2f}"
         )
     print(
         "floor: the kernel's own products over the tile + the draws ((BLAS): the same products "
         "through BLAS, fraction of peak); peak floor: the same flops "
         "at the large product's rate + the draws (issue target: CPF / peak floor <= 1.2 at d_x = 400)"
+    )
+    print(
+        "step floor: per step the packed products then the step's draws in the kernel's (d, N) "
+        "layout (products*, draws*: its time split by the cycle counter; draws (d,N): the same "
+        "draws alone); clock ratio: a scalar chain's cycle-counter time right after each step's "
+        "products (and after its draws) over its time after scalar work alone (> 1: the "
+        "products' AVX-512 instructions lower the clock of what follows them)"
     )
     print(f"load average {benchutil.load_average()}")
     return rows
