@@ -24,13 +24,14 @@ import json
 import time
 import traceback
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import xarray as xr
 
-from ..rng import keyed_seed_sequence
-from ..scores import ScoreCollector
+from ..rng import keyed_generator, keyed_seed_sequence
+from ..scores import BatchedScoreCollector
 from ..threads import default_threads
 from .record import CellRecord, RecordBatch
 from .spec import Spec
@@ -82,31 +83,36 @@ def data_stream(seed: int, model_point: tuple[int, ...], run: int, which: int):
 
 
 def filter_stream(seed: int, key: CellKey) -> np.random.Generator:
-    """The filter's own Generator, keyed by (model point, filter point, run, label)."""
-    ss = keyed_seed_sequence(
-        seed, "filter", *key.model_point, *key.filter_point, key.run, key.label
-    )
-    return np.random.default_rng(ss)
+    """The filter's own Generator, keyed by (model point, filter point, run, label):
+    ``default_rng(keyed_seed_sequence(seed, "filter", ...))`` (:func:`~cpfw.rng.keyed_generator`)."""
+    return keyed_generator(seed, "filter", *key.model_point, *key.filter_point, key.run, key.label)
 
 
 def score_stream(seed: int, key: CellKey) -> np.random.Generator:
     """The Generator of the PIT's tie-breaking uniforms (its own role: no filter number moves)."""
-    ss = keyed_seed_sequence(
-        seed, "scores", *key.model_point, *key.filter_point, key.run, key.label
-    )
-    return np.random.default_rng(ss)
+    return keyed_generator(seed, "scores", *key.model_point, *key.filter_point, key.run, key.label)
 
 
 _IMPORTED: set[str] = set()
+_RESOLVED: dict[str, str] = {}  # an absolute spec folder -> its resolved path
 
 
 def ensure_plugins(modules: list[str], base_dir: str | None = None) -> None:
     """Import and register the spec's ``plugins`` modules once per process, with ``base_dir``
     (the spec's own directory) first on ``sys.path`` (docs/user-guide.md#spec-references)."""
+    import os
+    import sys
+
     from ..references import add_search_path
     from ..registry import get_registry
 
-    add_search_path(base_dir)
+    # an absolute folder is resolved once per process (a realpath a cell before) and then
+    # only looked up on sys.path (add_search_path adds it when it is not there)
+    resolved = _RESOLVED.get(base_dir) if base_dir is not None else None
+    if resolved is None or resolved not in sys.path:
+        add_search_path(base_dir)
+        if base_dir is not None and os.path.isabs(base_dir) and len(_RESOLVED) < 64:
+            _RESOLVED[base_dir] = str(Path(base_dir).resolve())
     for name in modules:
         if name in _IMPORTED:
             continue
@@ -170,9 +176,8 @@ def _simulated(spec: Spec, model_point: tuple[int, ...], run: int, spec_hash: st
     model = cell_model(
         spec, spec_hash or spec.hash, model_point, lambda: data_stream(seed, model_point, run, 0)
     )
-    return model, simulate_arrays(
-        model, np.random.default_rng(data_stream(seed, model_point, run, 1))
-    )
+    # default_rng(data_stream(seed, model_point, run, 1))
+    return model, simulate_arrays(model, keyed_generator(seed, "data", *model_point, run, 1))
 
 
 def cell_cost(spec: Spec, key: CellKey) -> float:
@@ -454,7 +459,8 @@ def _truth_cell(
     keep = spec.output["keep"]
     times = model.times[1:]
     truth_m = truth[1:]
-    collector = ScoreCollector(truth_m, score_stream(spec.seed, key))
+    # the steps' samples kept and scored together at collector.arrays() (the same numbers)
+    collector = BatchedScoreCollector(truth_m, score_stream(spec.seed, key))
     t0 = time.perf_counter()
     filt = make_filter_for(spec, key, model)
     kp = spec.output.get("particle_times") if keep == "particles" else None
