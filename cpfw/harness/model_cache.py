@@ -18,22 +18,35 @@ differ). A model whose build touches the stream (Lorenz-96's spin-up, a random H
 every cell, as before. Models that do not pickle, pickle to different bytes each time, or load
 slower than they build are built for every cell too. None of this changes a number: a copy has
 the same arrays, bit for bit, as a new build.
+
+A cell's copy is made by a :func:`plain_copier` of a pristine prototype (the kept pickle loaded once
+and never handed out) when the model is made of plain parts only (numbers, strings, numpy arrays,
+lists, tuples, dicts, sets and instances of classes that pickle by their ``__dict__``): the
+state ``pickle.loads`` would give, each array a new one in pickle's memory order, the shared
+objects shared, without pickle's decoding (docs/performance.md#per-cell-round-8). A model with
+any other part (a class of its own pickling, ``__slots__``, an array of objects) is loaded from
+its pickle as before.
 """
 
 from __future__ import annotations
 
+import copyreg
+import functools
 import pickle
 import sys
 import time
+import types
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-__all__ = ["cell_model", "clear", "same"]
+__all__ = ["cell_model", "clear", "same", "plain_copier", "NotPlain"]
 
 #: (spec hash, model point, factory) -> the pickled model, or None when it must be built for every cell.
 _MODELS: dict[tuple[str, tuple[int, ...]], bytes | None] = {}
+#: The same keys -> a plain_copier of the model loaded from its pickle (a copy per cell).
+_PROTOTYPES: dict[tuple, Callable[[], Any]] = {}
 #: Bytes of pickled models kept at most (a big model is a big cell: its build does not matter).
 MAX_BYTES = 16 * 2**20
 _size = [0]
@@ -42,6 +55,7 @@ _size = [0]
 def clear() -> None:
     """Forget every kept model (tests; a long-lived process that wants the memory back)."""
     _MODELS.clear()
+    _PROTOTYPES.clear()
     _size[0] = 0
 
 
@@ -79,7 +93,8 @@ def cell_model(
     except TypeError:  # an unhashable factory
         key, blob = None, None
     if blob:
-        return pickle.loads(blob)
+        copier = _PROTOTYPES.get(key)
+        return copier() if copier is not None else pickle.loads(blob)
     _, params = spec.model_params(model_point)
     if callable(model_ss):
         model_ss = model_ss()
@@ -98,7 +113,156 @@ def cell_model(
     _MODELS[key] = blob
     if blob is not None:
         _size[0] += len(blob)
+        proto = _prototype(blob)
+        if proto is not None:
+            _PROTOTYPES[key] = proto
     return model
+
+
+def _prototype(blob: bytes) -> Callable[[], Any] | None:
+    """A :func:`plain_copier` of the model of ``blob`` (loaded here, never handed out) for each
+    cell's copy, or None when the model is not made of plain parts or its copy is not the state
+    of its pickle (:func:`same`, and each array's memory order and flags)."""
+    try:
+        copier = plain_copier(pickle.loads(blob))
+        copy = copier()
+    except NotPlain:
+        return None
+    loaded = pickle.loads(blob)
+    if not (same(copy, loaded) and _layouts(copy) == _layouts(loaded)):
+        return None
+    return copier
+
+
+def _layouts(obj: Any) -> list[tuple]:
+    """Each array's (shape, strides, dtype, writeable) in ``obj``'s state, in a fixed order."""
+    found: list[tuple] = []
+    seen: set[int] = set()
+
+    def walk(x: Any) -> None:
+        if id(x) in seen:
+            return
+        seen.add(id(x))
+        if type(x) is np.ndarray:
+            found.append((x.shape, x.strides, x.dtype.str, x.flags.writeable))
+        elif type(x) in (list, tuple, set, frozenset):
+            for v in x if type(x) in (list, tuple) else sorted(x, key=repr):
+                walk(v)
+        elif type(x) is dict:
+            for k, v in x.items():
+                walk(k)
+                walk(v)
+        elif hasattr(x, "__dict__") and not isinstance(x, type | types.ModuleType):
+            walk(vars(x))
+
+    walk(obj)
+    return found
+
+
+class NotPlain(TypeError):
+    """A part of an object that :func:`plain_copier` does not copy (it is pickled instead)."""
+
+
+#: Immutable parts a copy shares (pickle makes equal new ones, or the same object for classes,
+#: functions and modules, which it pickles by reference).
+_SHARED = (
+    str, bytes, int, float, bool, complex, type(None), np.generic, type, types.FunctionType,
+    types.BuiltinFunctionType, types.ModuleType, np.ufunc,
+)  # fmt: skip
+
+#: Per class: whether its instances pickle by their ``__dict__`` alone (cls.__new__, then the
+#: state into ``__dict__``), as a class without pickling methods, slots or a ``copyreg`` entry does.
+_PLAIN_CLASSES: dict[type, bool] = {}
+
+
+def _plain_class(cls: type) -> bool:
+    got = _PLAIN_CLASSES.get(cls)
+    if got is None:
+        got = (
+            cls not in copyreg.dispatch_table
+            and cls.__reduce_ex__ is object.__reduce_ex__
+            and cls.__reduce__ is object.__reduce__
+            and getattr(cls, "__getstate__", object.__getstate__) is object.__getstate__
+            and not hasattr(cls, "__setstate__")
+            and not hasattr(cls, "__getnewargs_ex__")
+            and not hasattr(cls, "__getnewargs__")
+            and cls.__new__ is object.__new__
+            and all(not getattr(c, "__slots__", ()) for c in cls.__mro__)
+            and "__dict__" in dir(cls)
+        )
+        _PLAIN_CLASSES[cls] = got
+    return got
+
+
+def plain_copier(obj: Any) -> Callable[[], Any]:
+    """A function that returns a new copy of ``obj`` on each call, with the state
+    ``pickle.loads(pickle.dumps(obj))`` gives, for an object made of plain parts.
+
+    Numpy arrays (numbers, any shape) are copied into new arrays with pickle's memory order
+    (Fortran when the array is Fortran- and not C-contiguous, else C), writeable; lists, dicts,
+    sets, tuples and instances of plain classes (no pickling methods, ``__new__`` or slots of
+    their own) are new ones with their parts copied; numbers, strings, numpy scalars, classes,
+    functions and modules are shared (immutable; pickle makes equal ones, or pickles the same
+    class or function by reference). ``obj`` is walked once here: a call only copies. Raises
+    :class:`NotPlain` for any other part, or for a mutable part reached twice (pickle's memo
+    would make one copy of it; this copier would make two)."""
+    seen: set[int] = set()
+
+    def plan(x: Any) -> tuple[bool, Callable[[], Any] | None]:
+        # (immutable, copier); an immutable part is shared: its copier is None
+        cls = type(x)
+        if cls in _SHARED or (isinstance(x, _SHARED) and issubclass(cls, np.generic | type)):
+            return True, None
+        if cls is tuple:
+            parts = [plan(v) for v in x]
+            if all(immutable for immutable, _ in parts):
+                return True, None
+            fs = [(f, v) for (_, f), v in zip(parts, x, strict=True)]
+            return False, lambda: tuple(v if f is None else f() for f, v in fs)
+        if id(x) in seen:
+            raise NotPlain(f"a {cls.__qualname__} reached twice")
+        seen.add(id(x))
+        if cls is np.ndarray:
+            if x.dtype.hasobject:
+                raise NotPlain(f"an array of {x.dtype}")
+            order = "F" if x.flags.f_contiguous and not x.flags.c_contiguous else "C"
+            return False, functools.partial(x.copy, order=order)
+        if cls is list or cls is set:
+            parts = [plan(v) for v in x]
+            if all(immutable for immutable, _ in parts):
+                return False, x.copy
+            if cls is set:
+                raise NotPlain("a set of mutable parts")
+            fs = [(f, v) for (_, f), v in zip(parts, x, strict=True)]
+            return False, lambda: [v if f is None else f() for f, v in fs]
+        if cls is frozenset:
+            if all(plan(v)[0] for v in x):
+                return True, None
+            raise NotPlain("a frozenset of mutable parts")
+        if cls is dict:
+            return False, dict_plan(x)
+        if _plain_class(cls):
+            state = dict_plan(x.__dict__)
+            new = object.__new__
+
+            def instance() -> Any:
+                got = new(cls)
+                got.__dict__.update(state())
+                return got
+
+            return False, instance
+        raise NotPlain(f"a {cls.__module__}.{cls.__qualname__}")
+
+    def dict_plan(d: dict) -> Callable[[], dict]:
+        if not all(plan(k)[0] for k in d):
+            raise NotPlain("a dict with mutable keys")
+        parts = [(k, *plan(v), v) for k, v in d.items()]
+        if all(immutable for _, immutable, _, _ in parts):
+            return d.copy
+        fs = [(k, f, v) for k, _, f, v in parts]
+        return lambda: {k: v if f is None else f() for k, f, v in fs}
+
+    return plan(obj)[1] or (lambda: obj)
 
 
 #: The other stream of the second build (any stream other than the cells' would do).

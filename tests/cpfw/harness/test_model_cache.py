@@ -192,3 +192,119 @@ def test_cells_on_copies_give_the_numbers_and_files_of_a_build_per_cell(
         np.testing.assert_array_equal(shared[v].values, built[v].values)
     assert _cell_digests(tmp_path / "a") == _cell_digests(tmp_path / "b")
     assert len(_cell_digests(tmp_path / "a")) == len(cell_keys(load_spec(spec)))
+
+
+def _arrays(obj):
+    """Every array in ``obj``'s state, in walk order: (shape, strides, dtype, writeable)."""
+    return model_cache._layouts(obj)
+
+
+def test_a_cells_plain_copy_is_the_state_of_its_pickle_and_its_own(registered):
+    """The copy a cell gets (model_cache.plain_copier of the kept model, issue 23, round 8) has
+    the state, the arrays' memory layouts and flags of ``pickle.loads`` of the kept pickle (the
+    copy before), and no array, list, dict or object shared with another cell's copy."""
+    import pickle
+
+    spec = _spec("linear_gaussian")
+    models = _models(spec, range(3))  # the first is the build, the others copies
+    ((key, blob),) = model_cache._MODELS.items()
+    assert key in model_cache._PROTOTYPES  # copied by the plain copier, not unpickled
+    loaded = pickle.loads(blob)
+    for m in models[1:]:
+        assert model_cache.same(m, loaded)
+        assert _arrays(m) == _arrays(loaded)
+    a, b = models[1], models[2]
+    for name, value in vars(a).items():
+        if not isinstance(value, str | int | float | type(None)):
+            assert value is not getattr(b, name), name
+    # a cell that changes its copy (arrays in place, its caches) changes no later copy
+    a.A[0, 0] = 99.0
+    a.obs._cache["x"] = None
+    a._transitions.clear()
+    a.params["A"][0][0] = 7.0
+    (later,) = _models(spec, [7])
+    assert model_cache.same(later, loaded)
+
+
+class _Plain:
+    pass
+
+
+class _Slotted:
+    __slots__ = ("a",)
+
+    def __init__(self):
+        self.a = np.zeros(2)
+
+
+class _Reduced:
+    def __init__(self):
+        self.a = np.zeros(2)
+
+    def __reduce__(self):
+        return (_Reduced, ())
+
+
+def test_the_plain_copier_copies_plain_parts_and_refuses_the_others():
+    shared_array = np.zeros(3)
+    fortran = np.asfortranarray(np.arange(6.0).reshape(2, 3))
+    view = np.arange(10.0)[::2]
+    state = {
+        "t": (1, "a", np.float64(2.0), (3.5, None)),
+        "l": [[1.0, 2.0], [3.0]],
+        "f": fortran,
+        "v": view,
+        "i": np.arange(4, dtype=np.int32),
+        "s": {1, 2},
+        "fs": frozenset({"x"}),
+        "fn": np.exp,
+        "cls": LinearGaussian,
+        "tup_with_array": (shared_array,),
+    }
+    copy = model_cache.plain_copier(state)()
+    assert model_cache.same(copy, pickle_copy(state))
+    assert model_cache._layouts(copy) == model_cache._layouts(pickle_copy(state))
+    assert copy["f"].flags.f_contiguous and not copy["f"].flags.c_contiguous
+    assert copy["l"] is not state["l"] and copy["l"][0] is not state["l"][0]
+    assert copy["tup_with_array"][0] is not shared_array
+    assert copy["t"] is state["t"] and copy["fn"] is np.exp  # immutable parts shared
+    for bad in (
+        _Slotted(),
+        _Reduced(),
+        np.array([object()]),
+        [shared_array, shared_array],  # a mutable part reached twice: pickle keeps one copy
+        {"s": {(1, 2), _Plain()}},  # a set of mutable parts
+    ):
+        with pytest.raises(model_cache.NotPlain):
+            model_cache.plain_copier(bad)
+
+
+def pickle_copy(obj):
+    import pickle
+
+    return pickle.loads(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
+
+
+def test_a_model_with_parts_of_its_own_pickling_is_unpickled_for_each_cell(registered):
+    class Plugin2:
+        @cpfw.hookimpl
+        def cpfw_models(self):
+            return [cpfw.PluginSpec("mc_reduced", _WithReduced, "a part with __reduce__")]
+
+    plugin = Plugin2()
+    cpfw.register(plugin)
+    try:
+        spec = _spec("mc_reduced")
+        models = _models(spec, range(3))
+    finally:
+        cpfw.unregister(plugin)
+    assert any(v for v in model_cache._MODELS.values())  # kept as a pickle
+    assert not model_cache._PROTOTYPES  # not plain: loaded from its pickle
+    for m in models[1:]:
+        assert model_cache.same(m, models[0])
+
+
+class _WithReduced(LinearGaussian):
+    def __init__(self, *, rng=0, n_obs: int = 4):
+        super().__init__(n_obs=n_obs)
+        self.extra = _Reduced()
