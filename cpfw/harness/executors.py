@@ -78,8 +78,10 @@ def worker_env(threads: int = 1):
 
     ``threads``: numba threads per worker (``cpfw run --threads``; BLAS stays at one).
     """
-    old = {k: os.environ.get(k) for k in THREAD_LIMITS}
-    os.environ.update(_limits(threads))
+    limits = _limits(threads)
+    numba = sys.modules.get("numba")
+    old = {k: os.environ.get(k) for k in limits}
+    os.environ.update(limits)
     try:
         yield
     finally:
@@ -88,6 +90,9 @@ def worker_env(threads: int = 1):
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+        if numba is not None and not threads_launched():
+            # a compilation here inside the block read the workers' value into numba's config
+            numba.core.config.reload_config()
 
 
 class SchedulerUnreachableError(StorageError, ConnectionError):
@@ -150,8 +155,30 @@ def _init_worker(threads: int = 1) -> None:
     if hasattr(signal, "pthread_sigmask"):  # blocked since the spawn (sigint_ignored)
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     os.environ.update(_limits(threads))
+    _numba_follows_env()
     _limit_numba(threads)
     _exit_with_parent()
+
+
+def _numba_follows_env() -> None:
+    """Make numba's configuration agree with ``NUMBA_NUM_THREADS`` in this process's environment.
+
+    numba reads the variable when it is imported and again at every compilation, and once its
+    threading layer is up a compilation that finds another value fails ("Cannot set
+    NUMBA_NUM_THREADS to a different value once the threads have been launched"). A forked
+    worker has its parent's numba, configured from the parent's environment (by default every
+    core), and the worker's limit in ``os.environ``: without this, every kernel the worker had to
+    compile itself (one the parent's warm-up did not compile, with a cold cache) failed its cell.
+    So numba's configuration is read again here, before the layer starts; where the layer is
+    already up, the environment takes numba's value instead.
+    """
+    numba = sys.modules.get("numba")
+    if numba is None:
+        return
+    if threads_launched():
+        os.environ["NUMBA_NUM_THREADS"] = str(int(numba.config.NUMBA_NUM_THREADS))
+    else:
+        numba.core.config.reload_config()
 
 
 def _exit_with_parent() -> None:

@@ -252,3 +252,94 @@ def test_the_last_batches_get_smaller_so_the_workers_end_together():
     for n in sizes:
         ends[ends.index(min(ends))] += n
     assert abs(ends[0] - ends[1]) <= sizes[-1] < 25
+
+
+PROBE = textwrap.dedent(
+    """
+    import os
+
+
+    def compile_here():
+        import numba
+
+        numba.get_num_threads()  # the threading layer is up, as after any parallel kernel
+        double = numba.njit(lambda x: 2 * x)  # a kernel no cache holds: compiled in this worker
+        return (
+            int(double(21)),
+            int(numba.config.NUMBA_NUM_THREADS),
+            numba.get_num_threads(),
+            os.environ.get("NUMBA_NUM_THREADS"),
+        )
+    """
+)
+
+COMPILE_SCRIPT = textwrap.dedent(
+    """
+    import os
+    os.environ.pop("NUMBA_NUM_THREADS", None)  # numba's pool: every core, as in a user's shell
+    import numba
+    import cpfw
+    from cpfw.harness.executors import process_pool, start_method, worker_env
+    from cpfw.threads import threads_launched
+    import probe
+
+    cores = int(numba.config.NUMBA_NUM_THREADS)
+    assert start_method() == "fork"
+    for method in ("fork", "spawn"):
+        for threads in (1, 2):
+            pool = process_pool(1, threads=threads, method=method)
+            try:
+                with worker_env(threads):
+                    got = pool.submit(probe.compile_here).result(timeout=120)
+            finally:
+                pool.shutdown()
+            assert got == (42, threads, threads, str(threads)), (method, threads, got)
+
+    # the calling process: a kernel compiled inside worker_env, numba's layer down, does not
+    # leave numba configured with the workers' thread count
+    with worker_env(1):
+        numba.njit(lambda x: x + 1)(1)
+    assert not threads_launched() and int(numba.config.NUMBA_NUM_THREADS) == cores
+    print("ok")
+    """
+)
+
+
+def test_workers_compile_kernels_of_their_own(tmp_path):
+    """A worker can compile a kernel itself after its threading layer is up, forked or spawned,
+    with 1 or 2 numba threads. A forked worker had its parent's numba, configured for every core,
+    and the worker's NUMBA_NUM_THREADS=1 in its environment: numba refused every compilation
+    there ("Cannot set NUMBA_NUM_THREADS to a different value once the threads have been
+    launched"), which failed every barrier-CPF cell of the paper's full Fig. 1 on a fresh
+    install (the workers compiled the mixed kernel that the warm-up's small cell does not use)."""
+    (tmp_path / "probe.py").write_text(PROBE)
+    res = _run(COMPILE_SCRIPT, PYTHONPATH=str(tmp_path))
+    assert res.returncode == 0 and res.stdout.strip().endswith("ok"), res.stderr
+
+
+COLD_CACHE_SCRIPT = textwrap.dedent(
+    """
+    import numpy as np
+    import cpfw
+
+    # the warm-up compiles the cheapest cell's kernels (d_x = 8: the double barrier kernel); the
+    # workers, forked, compile the mixed kernel of d_x = 100 themselves from an empty cache
+    SPEC = {
+        "seed": 3,
+        "n_runs": 2,
+        "model": {"name": "lorenz96", "d_x": [8, 100], "n_obs": 2, "spinup": 1.0},
+        "filters": {"CPF": {"filter": "bootstrap", "N": 20, "constraint": "barrier"}},
+    }
+    res = cpfw.compare(SPEC, executor="processes", max_workers=2, quiet=True)
+    assert int(res["failed"].sum()) == 0, str(res["error"].values.ravel())[-2000:]
+    assert np.all(np.isfinite(res["nmse"].values))
+    print("ok")
+    """
+)
+
+
+def test_a_cold_cache_run_compiles_in_forked_workers(tmp_path):
+    """The class of the defect above end to end: a compare() on forked workers whose cells need
+    kernels the calling process never compiled, with numba's cache empty (a fresh install)."""
+    res = _run(COLD_CACHE_SCRIPT, NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"))
+    assert res.returncode == 0 and res.stdout.strip().endswith("ok"), res.stderr[-3000:]
