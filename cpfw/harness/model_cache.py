@@ -49,6 +49,8 @@ _MODELS: dict[tuple[str, tuple[int, ...]], bytes | None] = {}
 _PROTOTYPES: dict[tuple, Callable[[], Any]] = {}
 #: Bytes of pickled models kept at most (a big model is a big cell: its build does not matter).
 MAX_BYTES = 16 * 2**20
+#: Loads timed at most against the build when deciding whether a model is cheaper to copy.
+LOAD_TRIES = 5
 _size = [0]
 
 
@@ -276,9 +278,14 @@ def _keepable(model: Any, built: float, build) -> bytes | None:
         blob = pickle.dumps(model, protocol=pickle.HIGHEST_PROTOCOL)
         if _size[0] + len(blob) > MAX_BYTES:
             return None
-        t0 = time.perf_counter()
-        copy = pickle.loads(blob)
-        loaded = time.perf_counter() - t0
+        # the best of up to LOAD_TRIES loads: one load preempted by another process (a busy
+        # machine) must not make a model that loads in a tenth of its build look slower
+        for _ in range(LOAD_TRIES):
+            t0 = time.perf_counter()
+            copy = pickle.loads(blob)
+            loaded = time.perf_counter() - t0
+            if loaded < built:
+                break
         if not same(copy, model):
             return None  # a pickle that does not come back equal is not a copy
         if not same(build(np.random.default_rng(np.random.SeedSequence(_OTHER_STREAM))), model):

@@ -308,3 +308,41 @@ class _WithReduced(LinearGaussian):
     def __init__(self, *, rng=0, n_obs: int = 4):
         super().__init__(n_obs=n_obs)
         self.extra = _Reduced()
+
+
+def _slow_loads(monkeypatch, slow_calls):
+    """pickle.loads that sleeps 50 ms (a preempted load, far above a linear_gaussian build)
+    on the calls whose index is in ``slow_calls`` (None: every call)."""
+    import pickle
+    import time
+
+    real, calls = pickle.loads, []
+
+    def loads(*args, **kwargs):
+        calls.append(1)
+        if slow_calls is None or len(calls) - 1 in slow_calls:
+            time.sleep(0.05)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pickle, "loads", loads)
+    return calls
+
+
+def test_one_preempted_load_does_not_stop_a_model_being_kept(registered, monkeypatch):
+    """Whether a model is copied rather than built is timed (a load must be cheaper than the
+    build); the best of up to LOAD_TRIES loads counts, so one load that another process
+    preempted (the first, here) does not make a cheap model look slow (CI's busy machine)."""
+    spec = _spec("linear_gaussian")
+    _slow_loads(monkeypatch, {0})
+    _models(spec, range(2))
+    ((key, blob),) = model_cache._MODELS.items()
+    assert blob is not None and key in model_cache._PROTOTYPES
+
+
+def test_a_model_slower_to_load_than_to_build_is_built_for_every_cell(registered, monkeypatch):
+    spec = _spec("linear_gaussian")
+    calls = _slow_loads(monkeypatch, None)
+    _models(spec, range(2))
+    ((key, blob),) = model_cache._MODELS.items()
+    assert blob is None and key not in model_cache._PROTOTYPES
+    assert len(calls) == model_cache.LOAD_TRIES  # every try was timed, then it was built again
