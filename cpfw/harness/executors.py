@@ -522,8 +522,14 @@ def _connect(scheduler: str, timeout: float):
 
 
 #: dask settings of the LocalCluster cpfw starts: no statistical profiler in the workers (a
-#: thread that samples every thread's stack every 10 ms; docs/performance.md#per-cell-overhead).
-LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False}
+#: thread that samples every thread's stack every 10 ms), and the event loops' health tick and
+#: system monitor every 1 s and 5 s instead of 20 ms and 500 ms: each wakes a worker's event
+#: loop, which takes the GIL from the thread running the cells (docs/performance.md#targets-amd).
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+}
 
 
 def local_cluster(max_workers: int | None, threads: int = 1):

@@ -120,22 +120,39 @@ def test_two_runs_of_one_spec_on_one_client_submit_tasks_of_their_own(tmp_path):
 
 def test_the_local_cluster_starts_its_workers_without_the_profiler(monkeypatch):
     """cpfw's LocalCluster is made with dask's worker profiler off (its 10 ms stack sampling cost
-    a small cell about 7 ms of worker CPU, issue 23); the setting is dask's again afterwards."""
+    a small cell about 7 ms of worker CPU, issue 23) and the health tick and system monitor at
+    1 s and 5 s (round 9); the settings are dask's again afterwards."""
     distributed = pytest.importorskip("distributed")
     import dask
 
     seen = {}
 
+    names = ("distributed.worker.profile.enabled", "distributed.admin.tick.interval",
+             "distributed.admin.system-monitor.interval")  # fmt: skip
+
     def fake(**kwargs):
-        seen["profile"] = dask.config.get("distributed.worker.profile.enabled")
+        seen["config"] = [dask.config.get(k) for k in names]
         seen["kwargs"] = kwargs
         return "cluster"
 
     monkeypatch.setattr(distributed, "LocalCluster", fake)
-    before = dask.config.get("distributed.worker.profile.enabled")
+    before = [dask.config.get(k) for k in names]
     assert executors.local_cluster(2) == "cluster"
-    assert seen["profile"] is False and seen["kwargs"]["n_workers"] == 2
-    assert dask.config.get("distributed.worker.profile.enabled") == before
+    assert seen["config"] == [False, "1s", "5s"] and seen["kwargs"]["n_workers"] == 2
+    assert [dask.config.get(k) for k in names] == before
+
+
+def test_the_local_clusters_workers_run_with_its_settings():
+    """The settings reach the worker processes themselves (a nanny passes the config it was
+    started with to the worker it spawns), not only the calling process."""
+    pytest.importorskip("distributed")
+    import dask
+    from distributed import Client
+
+    names = list(executors.LOCAL_CLUSTER_CONFIG)
+    with executors.local_cluster(1) as cluster, Client(cluster) as client:
+        (got,) = client.run(lambda: [dask.config.get(k) for k in names]).values()
+    assert got == [executors.LOCAL_CLUSTER_CONFIG[k] for k in names]
 
 
 def test_the_simulation_stream_made_directly_is_the_spawned_child():
