@@ -1,16 +1,11 @@
 """The issue-23 benchmarks run in a small configuration and print their ratios."""
 
-import importlib.util
-from pathlib import Path
-
-BENCH = Path(__file__).parents[2] / "benchmarks"
+from repo_scripts import load_script
 
 
 def load(name):
-    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    """The benchmark ``benchmarks/<name>.py`` as a module."""
+    return load_script(f"benchmarks/{name}.py")
 
 
 def test_bench_user_drift_runs_small(capsys):

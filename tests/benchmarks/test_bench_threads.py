@@ -1,19 +1,14 @@
-import importlib.util
 import math
-from pathlib import Path
 
 import pytest
+from repo_scripts import load_script
 
 import cpfw
 
-BENCHMARKS = Path(__file__).parents[2] / "benchmarks"
-
 
 def load(name):
-    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    """The benchmark ``benchmarks/<name>.py`` as a module."""
+    return load_script(f"benchmarks/{name}.py")
 
 
 def test_bench_threads_runs_small_and_finds_the_same_numbers(capsys):

@@ -1,16 +1,10 @@
-import importlib.util
-from pathlib import Path
-
 import numpy as np
-
-BENCHMARKS = Path(__file__).parents[2] / "benchmarks"
+from repo_scripts import load_script
 
 
 def load(name):
-    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    """The benchmark ``benchmarks/<name>.py`` as a module."""
+    return load_script(f"benchmarks/{name}.py")
 
 
 def test_bench_truncated_prior_runs_small(capsys):
