@@ -75,13 +75,10 @@ def measure(fn, box, mean, std, n: int, seed: int) -> dict:
 
 def ks_distance(sample: np.ndarray, lo: float, hi: float, m: float, s: float) -> float:
     """Kolmogorov-Smirnov distance of ``sample`` to N(m, s^2) restricted to (lo, hi)."""
-    from scipy.special import ndtr
+    from scipy import stats
 
-    z = np.sort(sample)
-    pa, pb = ndtr((lo - m) / s), ndtr((hi - m) / s)
-    cdf = (ndtr((z - m) / s) - pa) / (pb - pa)
-    k = np.arange(1, z.size + 1) / z.size
-    return float(max(np.max(k - cdf), np.max(cdf - (k - 1.0 / z.size))))
+    law = stats.truncnorm((lo - m) / s, (hi - m) / s, loc=m, scale=s)
+    return float(stats.kstest(sample, law.cdf).statistic)
 
 
 def main(argv=None) -> dict:
